@@ -89,7 +89,7 @@ def test_determinism_same_seed_same_flight_with_turbulence():
     ref = build("hover-steps", -0.2).trajectory
 
     def fly(seed):
-        r = InProcessRunner(v, e, make_controller("nonlinear", model), ref, seed=seed)
+        r = InProcessRunner.with_controller(v, e, make_controller("nonlinear", model), ref, seed=seed)
         return r.run(Plant(v, e).hover_state(3.0, tr), 4.0)
 
     a, b, c = fly(7), fly(7), fly(8)

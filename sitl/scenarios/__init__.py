@@ -15,66 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.control.base import Setpoint
+from autopilot.guidance.trajectory import AXES, Move, Segment, Trajectory
 
-AXES = ("n", "e", "d", "yaw")
-
-
-@dataclass
-class Segment:
-    t0: float
-    t1: float
-    start: np.ndarray   # [n, e, d, yaw]
-    end: np.ndarray
-    kind: str = "minjerk"  # "step" | "minjerk"
-
-
-@dataclass
-class Move:
-    """One change of the reference on one axis, for the overshoot/settling metrics."""
-
-    axis: str
-    t0: float          # reference starts to change
-    t1: float          # reference arrives
-    window_end: float  # next move on any axis (or end of run)
-    start: float
-    end: float
-
-
-class Trajectory:
-    def __init__(self, start, segments: list[Segment]):
-        self.start = np.asarray(start, dtype=float)
-        self.segments = sorted(segments, key=lambda s: s.t0)
-
-    def __call__(self, t: float) -> Setpoint:
-        pos = self.start.copy()
-        vel = np.zeros(4)
-        acc = np.zeros(4)
-        for s in self.segments:
-            if t < s.t0:
-                break
-            if s.kind == "step" or t >= s.t1:
-                pos = s.end.copy()
-                vel[:] = 0.0
-                acc[:] = 0.0
-                continue
-            T = s.t1 - s.t0
-            tau = (t - s.t0) / T
-            d = s.end - s.start
-            pos = s.start + d * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
-            vel = d * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T
-            acc = d * (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2
-        return Setpoint(position=pos[:3], yaw=float(pos[3]), velocity=vel[:3], acceleration=acc[:3])
-
-    def moves(self, t_end: float) -> list[Move]:
-        out = []
-        segs = self.segments
-        for i, s in enumerate(segs):
-            nxt = segs[i + 1].t0 if i + 1 < len(segs) else t_end
-            for k, ax in enumerate(AXES):
-                if abs(s.end[k] - s.start[k]) > 1e-9:
-                    out.append(Move(ax, s.t0, s.t1 if s.kind != "step" else s.t0, nxt, s.start[k], s.end[k]))
-        return out
+__all__ = ["AXES", "Move", "NAMES", "Scenario", "Segment", "Trajectory", "build"]
 
 
 @dataclass

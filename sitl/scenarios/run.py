@@ -10,6 +10,7 @@ import numpy as np
 from autopilot.control.base import make_controller
 from autopilot.control.gains import override_gains
 from autopilot.control.tuning_defaults import default_gains
+from autopilot.core import FlightCore, TrajectoryGuidance
 from autopilot.hover_model import HoverModel
 
 from .. import params as P
@@ -111,22 +112,16 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
     base = default_gains(controller, vehicle) if gains is None else gains
     ctrl = make_controller(controller, model, override_gains(base, gain_sets))
     if sc.start == "hover":
-        x0 = plant.hover_state(sc.start_altitude, trim_hover(v, e))
+        tr = trim_hover(v, e)
+        x0 = plant.hover_state(sc.start_altitude, tr)
+        u0 = np.asarray(tr.u, dtype=float)
     else:
         x0 = plant.resting_state()
-    landed = {"latched": False}
-
-    def ground_idle(t, st) -> bool:
-        if landed["latched"]:
-            return True
-        if sc.land_at is not None and t >= sc.land_at - 1.0:
-            if abs(st.position[2] - rest) < 0.03 and abs(st.velocity[2]) < 0.1:
-                landed["latched"] = True
-        return landed["latched"]
-
-    runner = InProcessRunner(v, e, ctrl, sc.trajectory, seed=seed,
-                             ground_idle=ground_idle if sc.land_at is not None else None)
-    log = runner.run(x0, sc.duration)
+        u0 = None   # idle
+    core = FlightCore(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at))
+    runner = InProcessRunner(v, e, core, seed=seed, u0=u0)
+    log = runner.run(x0, sc.duration, on_ground=sc.start == "ground")
+    landed = {"latched": sc.land_at is not None and core.landed}
     out = {
         "scenario": name,
         "controller": controller,

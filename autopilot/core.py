@@ -1,0 +1,198 @@
+"""The flight core: the one object both shells run (the in-process runner and the autopilot process).
+
+``FlightCore.step(t_us, samples, truth)`` is called once per control period (``CONTROL_RATE``, 500 Hz) with
+the sensor samples that *arrived* since the previous call (``autopilot.inputs``) and returns the actuator
+command for the next period.  It owns the navigation filter (or takes the true state, ``feedback="truth"``),
+the controller (chosen by name), the setpoint source (a ``Guidance``: a scenario trajectory here, the mission
+executor and modes in the autopilot process) and landing detection on its own state estimate.  No sockets,
+threads or clocks: ``t_us`` (simulation time, integer microseconds) is its only clock.
+
+Frames and units at this boundary: NED world, FRD body, quaternions (w, x, y, z) body->NED, SI, radians.
+The command is the thesis's u = [theta_s0, theta_lc, theta_ls, theta_a0] (rad) plus the armed flag; a
+disarmed (or landed) vehicle commands ``idle_u`` = [minimum collective, 0, 0, 0] with the rotors at speed.
+
+Timing, as on a real flight computer: the command computed from period k's samples acts from period k+1
+(one control period of computation delay).  The shells apply it that way; the design tools
+(``control/design/loops.py``) model the same one-sample delay.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from .control.base import Command, Controller, Setpoint, VehicleState
+from .hover_model import HoverModel
+from .inputs import Sample, TruthSample
+
+CONTROL_RATE = 500                      # Hz; divides the simulator's 1000 Hz physics rate
+CONTROL_PERIOD_US = 1_000_000 // CONTROL_RATE
+FEEDBACKS = ("truth", "ekf")
+
+
+class CoreError(ValueError):
+    pass
+
+
+class GuidanceOutput(NamedTuple):
+    """What to fly now.  ``setpoint`` None means: stay idle on the ground (nothing to fly).  ``landing``
+    says the setpoint is a touchdown (the land detector may then declare the vehicle landed)."""
+
+    setpoint: Setpoint | None
+    landing: bool = False
+
+
+class Guidance(Protocol):
+    def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput: ...
+
+
+class TrajectoryGuidance:
+    """A fixed reference trajectory (a scenario's); the last ``landing_window`` s before ``land_at`` (the
+    time the reference reaches the ground) are a touchdown."""
+
+    def __init__(self, trajectory, land_at: float | None = None, landing_window: float = 1.0):
+        self.trajectory = trajectory
+        self.land_at = land_at
+        self.landing_window = landing_window
+
+    def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput:
+        landing = self.land_at is not None and t >= self.land_at - self.landing_window
+        return GuidanceOutput(self.trajectory(t), landing)
+
+
+@dataclass(frozen=True)
+class LandDetectorParams:
+    """Touchdown on the estimate: within ``height_tol`` of the touchdown setpoint and slower than
+    ``speed_tol`` vertically while the guidance says it is landing."""
+
+    height_tol: float = 0.03     # m
+    speed_tol: float = 0.1       # m/s
+    liftoff_height: float = 0.10  # m above the resting height: the vehicle has left the ground
+
+
+class CoreOutput(NamedTuple):
+    u: np.ndarray            # (4,) rad, [theta_s0, theta_lc, theta_ls, theta_a0]
+    armed: bool
+    saturated: np.ndarray    # (4,) bool per allocation channel (thrust, roll, pitch, yaw)
+
+
+def truth_to_state(s: TruthSample) -> VehicleState:
+    return VehicleState(position=np.array(s.position), velocity=np.array(s.velocity),
+                        quaternion=np.array(s.quaternion), rates=np.array(s.rates))
+
+
+@dataclass
+class CoreRecord:
+    """What the core used in the last step (for logs and telemetry)."""
+
+    t_us: int = 0
+    state: VehicleState | None = None
+    setpoint: Setpoint | None = None
+    command: Command | None = None
+    info: dict = field(default_factory=dict)
+
+
+class FlightCore:
+    def __init__(self, model: HoverModel, controller: Controller, guidance: Guidance | None = None,
+                 feedback: str = "truth", estimator=None, land: LandDetectorParams | None = None):
+        if feedback not in FEEDBACKS:
+            raise CoreError(f"unknown feedback {feedback!r}: choose one of {', '.join(FEEDBACKS)}")
+        if feedback == "ekf" and estimator is None:
+            raise CoreError("feedback 'ekf' needs an estimator")
+        self.model = model
+        self.controller = controller
+        self.guidance = guidance
+        self.feedback = feedback
+        self.estimator = estimator
+        self.land = land or LandDetectorParams()
+        self.dt = CONTROL_PERIOD_US * 1e-6
+        self.idle_u = np.array([model.collective_limits[0], 0.0, 0.0, 0.0])
+        self._no_sat = np.zeros(4, dtype=bool)
+        self.armed = False
+        self.landed = True
+        self.on_ground = True
+        self.ground_z = math.inf        # NED z of the centre of mass resting on the ground (from reset/landing)
+        self.record = CoreRecord()
+
+    # ---- lifecycle
+    def reset(self, t_us: int, position_ned, yaw: float = 0.0, on_ground: bool = True,
+              armed: bool = False) -> None:
+        """Initial condition of the flight software: where it starts (home-relative NED, m; heading, rad),
+        whether it starts on the ground, and armed or not."""
+        self.controller.reset()
+        self.on_ground = on_ground
+        self.ground_z = float(position_ned[2]) if on_ground else math.inf
+        self.landed = on_ground and not armed
+        self.armed = armed
+        if self.estimator is not None:
+            self.estimator.reset(t_us, position_ned=tuple(float(v) for v in position_ned), yaw=float(yaw))
+            self.estimator.set_on_ground(on_ground)
+        self.record = CoreRecord(t_us=t_us)
+
+    def arm(self) -> None:
+        if not self.armed:
+            self.controller.reset()
+        self.armed = True
+        self.landed = False
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    # ---- the step
+    def estimate(self, t_us: int, samples: Sequence[Sample], truth: TruthSample | None) -> VehicleState:
+        if self.feedback == "truth":
+            if truth is None:
+                raise CoreError("feedback 'truth' needs the true state every step")
+            return truth_to_state(truth)
+        est = self.estimator
+        for s in samples:
+            est.handle(s)
+        p, v, q, w = est.output()
+        return VehicleState(position=np.asarray(p), velocity=np.asarray(v), quaternion=np.asarray(q),
+                            rates=np.asarray(w))
+
+    def step(self, t_us: int, samples: Sequence[Sample], truth: TruthSample | None = None) -> CoreOutput:
+        st = self.estimate(t_us, samples, truth)
+        t = t_us * 1e-6
+        g = self.guidance.update(t, st, self.landed) if self.guidance is not None else GuidanceOutput(None)
+        sp = g.setpoint
+        rec = self.record
+        rec.t_us, rec.state, rec.setpoint = t_us, st, sp
+        if self.armed and sp is not None and g.landing and self._touched_down(st, sp):
+            self.armed = False
+            self.landed = True
+            self.ground_z = float(st.position[2])
+        if self.armed and sp is not None:
+            cmd = self.controller.step(st, sp, self.dt)
+            if self.on_ground and st.position[2] < self.ground_z - self.land.liftoff_height:
+                self._set_on_ground(False)   # lifted off
+            rec.command = cmd
+            return CoreOutput(cmd.u, True, cmd.saturated)
+        if self.armed:   # armed with nothing to fly: hold idle (spinning on the ground)
+            self.controller.reset()
+        self._set_on_ground(True)
+        rec.command = None
+        return CoreOutput(self.idle_u, self.armed, self._no_sat)
+
+    def _touched_down(self, st: VehicleState, sp: Setpoint) -> bool:
+        return (abs(st.position[2] - sp.position[2]) < self.land.height_tol
+                and abs(st.velocity[2]) < self.land.speed_tol)
+
+    def _set_on_ground(self, on_ground: bool) -> None:
+        if on_ground != self.on_ground:
+            self.on_ground = on_ground
+            if self.estimator is not None:
+                self.estimator.set_on_ground(on_ground)
+
+
+def hold_time_us(t: float) -> int:
+    """Simulation seconds -> the integer microsecond clock, rounded to whole control periods."""
+    return int(round(t * CONTROL_RATE)) * CONTROL_PERIOD_US
+
+
+__all__ = ["CONTROL_PERIOD_US", "CONTROL_RATE", "CoreError", "CoreOutput", "FlightCore", "Guidance",
+           "GuidanceOutput", "LandDetectorParams", "TrajectoryGuidance", "hold_time_us"]

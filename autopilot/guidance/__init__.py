@@ -1,0 +1,1 @@
+"""Flight-software guidance: reference trajectories and setpoint sources."""
