@@ -107,6 +107,12 @@ class NonlinearController(Controller):
         self.pid_v = [PID(g.vel_horizontal), PID(g.vel_horizontal), PID(g.vel_vertical)]
         self.pid_w = [PID(g.rate_rp), PID(g.rate_rp), PID(g.rate_yaw)]
 
+    def _rate_pid(self, i: int, error: float, rate: float, dt: float) -> float:
+        pid = self.pid_w[i]
+        if pid.gains.derivative_on_measurement:
+            return pid.step(error, dt, measurement=rate)
+        return pid.step(error, dt)
+
     def step(self, state: VehicleState, sp: Setpoint, dt: float) -> Command:
         g = self.gains
         m = self.model
@@ -143,10 +149,12 @@ class NonlinearController(Controller):
         q_e = quat_mul(np.array([qc[0], -qc[1], -qc[2], -qc[3]]), q_p)
         sgn = 1.0 if q_e[0] >= 0 else -1.0
         w_d = 2.0 * sgn * q_e[1:] * np.array([g.k_att_rp, g.k_att_rp, g.k_att_yaw])
-        # --- rate PID (derivative on the measured rate through the filtered D of the block)
+        # --- rate PID: the derivative acts on the measured rate w (D_R w above), differenced and filtered
+        # by the block: kd s/(tau_d s + 1) w in the linear model (design/loops.py), its backward-Euler
+        # discretisation here
         w = state.rates
         held = [pid.i_term for pid in self.pid_w]
-        alpha = np.array([self.pid_w[i].step(w_d[i] - w[i], dt) for i in range(3)])
+        alpha = np.array([self._rate_pid(i, w_d[i] - w[i], w[i], dt) for i in range(3)])
         tau = self.J * alpha + cross3(w, self.J * w)
         al = self.alloc.allocate(thrust - self.thrust_hover, tau[0], tau[1], tau[2])
         sat = al.saturated
