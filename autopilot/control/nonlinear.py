@@ -89,6 +89,9 @@ def desired_attitude(f_c: np.ndarray, yaw_d: float) -> np.ndarray:
 
 class NonlinearController(Controller):
     name = "nonlinear"
+    # anti-windup of the vertical velocity integrator against the collective limit (conditional
+    # integration, as the rate loops have against theirs); False only to show the windup it prevents
+    vertical_hold = True
 
     def __init__(self, model: HoverModel, gains: NonlinearGains | None = None):
         super().__init__(model)
@@ -128,6 +131,7 @@ class NonlinearController(Controller):
         v_ref = v_ref + sp.velocity
         # --- saturated PI on velocity -> acceleration command
         ev = v_ref - vel
+        held_vz = self.pid_v[2].i_term
         a_c = np.array([self.pid_v[i].step(ev[i], dt, feedforward=sp.acceleration[i]) for i in range(3)])
         # tilt limit: |a_h| <= (g - a_z) tan(max_tilt); scale the horizontal PIs' outputs together
         a_h_max = max(grav - a_c[2], 0.2 * grav) * math.tan(g.max_tilt)
@@ -161,6 +165,13 @@ class NonlinearController(Controller):
         for i, ch in ((0, 1), (1, 2), (2, 3)):
             if sat[ch]:
                 self.pid_w[i].hold_integrator(held[i])
+        if sat[0] and self.vertical_hold:
+            # collective at a limit: keep the vertical velocity integrator from moving further into it
+            # (at the upper limit the thrust asked for is too high: a_c,z too negative, NED)
+            upper = al.u[0] > 0.5 * (self.alloc.cmin + self.alloc.cmax)
+            di = self.pid_v[2].i_term - held_vz
+            if (upper and di < 0.0) or (not upper and di > 0.0):
+                self.pid_v[2].hold_integrator(held_vz)
         return Command(u=al.u, saturated=sat, info={
             "v_ref": v_ref, "a_c": a_c, "thrust": thrust, "w_d": w_d, "q_e": q_e,
             "demand": al.demand, "achieved": al.achieved,
