@@ -77,6 +77,11 @@ class Controller:
     def step(self, state: VehicleState, sp: Setpoint, dt: float) -> Command:  # pragma: no cover
         raise NotImplementedError
 
+    def last_info(self) -> dict:  # pragma: no cover - interface
+        """Intermediate signals of the last step (references, demands), built on request: ``step`` does
+        not build them, so ``Command.info`` is empty unless a controller says otherwise."""
+        raise NotImplementedError
+
 
 def controller_names() -> tuple[str, ...]:
     return ("baseline", "nonlinear")

@@ -86,8 +86,10 @@ class BaselineController(Controller):
         ):
             if flag:
                 pid.hold_integrator(hold)
-        return Command(u=al.u, saturated=sat, info={
-            "phi_ref": phi_ref, "theta_ref": theta_ref, "accel_ref_ne": (a_n, a_e),
-            "demand": al.demand, "achieved": al.achieved,
-        })
+        self._info = {"phi_ref": phi_ref, "theta_ref": theta_ref, "accel_ref_ne": (a_n, a_e),
+                      "demand": al.demand, "achieved": al.achieved}
+        return Command(u=al.u, saturated=sat)
+
+    def last_info(self) -> dict:
+        return dict(self._info)
 

@@ -172,8 +172,10 @@ class NonlinearController(Controller):
             di = self.pid_v[2].i_term - held_vz
             if (upper and di < 0.0) or (not upper and di > 0.0):
                 self.pid_v[2].hold_integrator(held_vz)
-        return Command(u=al.u, saturated=sat, info={
-            "v_ref": v_ref, "a_c": a_c, "thrust": thrust, "w_d": w_d, "q_e": q_e,
-            "demand": al.demand, "achieved": al.achieved,
-        })
+        self._info = {"v_ref": v_ref, "a_c": a_c, "thrust": thrust, "w_d": w_d, "q_e": q_e,
+                      "demand": al.demand, "achieved": al.achieved}
+        return Command(u=al.u, saturated=sat)
+
+    def last_info(self) -> dict:
+        return dict(self._info)
 
