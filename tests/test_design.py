@@ -4,8 +4,11 @@ import json
 import subprocess
 import sys
 
+import control
+import numpy as np
 import pytest
 
+from autopilot.control.design import tuning as T
 from autopilot.control.design.analysis import margins_report
 from autopilot.control.design.loops import closed_loop_poles
 from autopilot.control.gains import override_gains
@@ -44,8 +47,9 @@ def test_margins_meet_requirements(controller, with_flapping, flapping):
         assert r["disk_gain_margin_db"] <= r["gain_margin_db"] + 1e-6
     assert rep["multiloop"]["disk_gain_margin_db"] >= 4.0
     assert rep["multiloop"]["disk_phase_margin_deg"] >= 25.0
-    # crossovers land where the tuning put them (decoupled design vs coupled analysis)
-    if not with_flapping:
+    # crossovers land where the tuning put them (decoupled design on the 13-state design model vs the
+    # coupled analysis on the same model: the plant, which the 13-state model matches)
+    if with_flapping:
         if controller == "baseline":
             assert rep["loops"]["roll"]["crossover_rad_s"] == pytest.approx(7.0, rel=0.1)
             assert rep["loops"]["heave"]["crossover_rad_s"] == pytest.approx(2.5, rel=0.05)
@@ -54,13 +58,68 @@ def test_margins_meet_requirements(controller, with_flapping, flapping):
             assert rep["loops"]["roll"]["crossover_rad_s"] == pytest.approx(12.0, rel=0.1)
 
 
-def test_tuning_is_deterministic_and_depends_on_the_model():
-    a = baseline_gains("ingenuity")
-    from autopilot.control.design.tuning import tune_baseline, tune_nonlinear
+def _loop_at(G, pid, wc):
+    """Open-loop L(j wc) of a PI/PID (derivative on the measurement, filtered) on the channel G."""
+    s = 1j * wc
+    c = pid.kp + pid.ki / s + (pid.kd * s / (pid.tau_d * s + 1.0) if pid.kd else 0.0)
+    return c * complex(np.squeeze(G(s)))
 
-    b = tune_baseline(HoverModel.load("ingenuity"))
-    assert a == b
-    assert tune_nonlinear(HoverModel.load("demonstrator")) != nonlinear_gains("ingenuity")
+
+def test_tuned_loops_meet_their_spec_on_the_design_channel():
+    """Every tuned loop has |L| = 1 at its crossover and the phase margin its spec asks for, on the channel
+    of the 13-state design model (with servo lag and delay) it was shaped on."""
+    m, d = HoverModel.load(), HoverModel.load(flapping=True)
+    act = T.actuator_tf(m)
+    s = control.tf("s")
+    nl, bl = nonlinear_gains(), baseline_gains()
+    checks = [(act * T.rate_channel(m, d, "p"), nl.rate_rp, T.NONLINEAR_SPEC["rate_rp"]),
+              (act * T.rate_channel(m, d, "r"), nl.rate_yaw, T.NONLINEAR_SPEC["rate_yaw"]),
+              (act / (s - d.A[d.idx("w"), d.idx("w")]), nl.vel_vertical, T.NONLINEAR_SPEC["vel_vertical"]),
+              (act * T.rate_channel(m, d, "p") / s, bl.roll, T.BASELINE_SPEC["roll"]),
+              (act * T.rate_channel(m, d, "r") / s, bl.yaw, T.BASELINE_SPEC["yaw"])]
+    for G, pid, spec in checks:
+        L = _loop_at(G, pid, spec[0])
+        assert abs(L) == pytest.approx(1.0, abs=1e-6)
+        assert 180.0 + np.degrees(np.angle(L)) == pytest.approx(spec[1], abs=1e-4)
+    # on the 9-state model the channel is exactly the textbook 1 / (s - L_p) (the allocation inverts it)
+    G9 = T.rate_channel(m, m, "p")
+    for w in (1.0, 12.0, 60.0):
+        assert complex(np.squeeze(G9(1j * w))) == pytest.approx(1.0 / (1j * w - m.A[m.idx("p"), m.idx("p")]),
+                                                                  rel=1e-9)
+
+
+def test_the_design_model_sets_the_rate_gain():
+    """Tuned on the 9-state model the rate PI would be ~1.6x too weak for the plant (issue 6, item 3)."""
+    m, d = HoverModel.load(), HoverModel.load(flapping=True)
+    on9, on13 = T.tune_nonlinear(m), T.tune_nonlinear(m, design=d)
+    assert on13 == nonlinear_gains()
+    ratio = on13.rate_rp.kp / on9.rate_rp.kp
+    assert 1.45 < ratio < 1.75, ratio
+    assert on13.rate_yaw.kp == pytest.approx(on9.rate_yaw.kp, rel=1e-3)  # yaw has no flapping in it
+    assert T.tune_nonlinear(HoverModel.load("demonstrator"), design=HoverModel.load("demonstrator", flapping=True)) \
+        != on13
+
+
+def test_pi_phase_margin_target_is_honoured():
+    m, d = HoverModel.load(), HoverModel.load(flapping=True)
+    G = T.actuator_tf(m) * T.rate_channel(m, d, "p")
+    pis = {pm: T.tune_pi(G, 12.0, pm) for pm in (20.0, 60.0, 75.0)}
+    for pm, g in pis.items():
+        L = _loop_at(G, g, 12.0)
+        assert abs(L) == pytest.approx(1.0, abs=1e-9)
+        assert 180.0 + np.degrees(np.angle(L)) == pytest.approx(pm, abs=1e-6)
+    # less margin = an integral zero closer to crossover
+    assert pis[20.0].ki / pis[20.0].kp > pis[60.0].ki / pis[60.0].kp > pis[75.0].ki / pis[75.0].kp > 0
+    # and through the whole tuning: the coupled loop's phase margin follows the target
+    spec = dict(T.NONLINEAR_SPEC, rate_rp=(12.0, 45.0))
+    g45 = T.tune_nonlinear(m, spec, design=d)
+    assert g45.rate_rp != nonlinear_gains().rate_rp
+    pm45 = margins_report(m, "nonlinear", gains=g45, analysed=d)["loops"]["roll"]["phase_margin_deg"]
+    pm75 = margins_report(m, "nonlinear", analysed=d)["loops"]["roll"]["phase_margin_deg"]
+    assert pm45 < pm75 - 5.0, (pm45, pm75)
+    # a target a PI cannot reach (it would need phase lead) is refused with the reachable range
+    with pytest.raises(ValueError, match="reachable"):
+        T.tune_pi(G, 12.0, 89.0)
 
 
 def test_a_destabilising_gain_is_reported_unstable():

@@ -4,8 +4,10 @@ Units: the baseline's loops output accelerations (m/s^2 for position and heave, 
 and yaw), which the allocation turns into thrust and moments through the model's mass and inertia.  The
 nonlinear controller's position gains are in 1/s (position -> velocity), its velocity PI in
 (m/s^2)/(m/s), its attitude gains in 1/s (quaternion error -> rate reference), its rate PID in
-(rad/s^2)/(rad/s).  All gains were tuned on the shipped hover model (``autopilot/data``) at the crossover
-frequencies stated in ``design/tuning.py``; ``tests/test_tuning.py`` re-tunes and compares.
+(rad/s^2)/(rad/s).  All gains are tuned on the shipped hover models (``autopilot/data``: the 13-state
+design model for the loop shapes, the 9-state one for the allocation) at the crossover frequencies and
+phase margins stated in ``design/tuning.py``; ``tests/test_design.py`` checks each tuned loop's crossover
+and phase margin on its design channel and the coupled margins on both models.
 """
 
 from __future__ import annotations

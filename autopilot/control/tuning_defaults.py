@@ -1,7 +1,9 @@
-"""Default gains of each vehicle: the tuning of ``design/tuning.py`` applied to the shipped hover model.
+"""Default gains of each vehicle: the tuning of ``design/tuning.py`` applied to the shipped hover models.
 
-Computed once per process (deterministic: the same model file gives the same gains); the model file and
-the specs in ``tuning.py`` are the data the gains come from.
+The loops are shaped on the 13-state design model (``<vehicle>_hover_flapping.json``, which matches the
+plant) with the allocation of the 9-state controller model (``<vehicle>_hover.json``); see
+``design/tuning.py`` for why.  Computed once per process (deterministic: the same model files give the
+same gains); the model files and the specs in ``tuning.py`` are the data the gains come from.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from .gains import BaselineGains, NonlinearGains
 def baseline_gains(vehicle: str = "ingenuity") -> BaselineGains:
     from .design.tuning import tune_baseline
 
-    return tune_baseline(HoverModel.load(vehicle))
+    return tune_baseline(HoverModel.load(vehicle), design=HoverModel.load(vehicle, flapping=True))
 
 
 def default_gains(controller: str, vehicle: str = "ingenuity"):
@@ -28,4 +30,4 @@ def default_gains(controller: str, vehicle: str = "ingenuity"):
 def nonlinear_gains(vehicle: str = "ingenuity") -> NonlinearGains:
     from .design.tuning import tune_nonlinear
 
-    return tune_nonlinear(HoverModel.load(vehicle))
+    return tune_nonlinear(HoverModel.load(vehicle), design=HoverModel.load(vehicle, flapping=True))
