@@ -3,13 +3,14 @@
     mars-sitl analysis ...    (= python -m sitl.analysis ...)
     mars-sitl scenarios ...   (= python -m sitl.scenarios ...)
     mars-sitl demo ...        (= python -m sitl.demo ...)
+    mars-sitl campaign ...    (= python -m sitl.campaign ...)
 """
 
 from __future__ import annotations
 
 import sys
 
-COMMANDS = ("analysis", "scenarios", "demo")
+COMMANDS = ("analysis", "scenarios", "demo", "campaign")
 
 
 def main(argv=None) -> int:
@@ -24,6 +25,8 @@ def main(argv=None) -> int:
         from .scenarios.__main__ import main as run
     elif cmd == "demo":
         from .demo import main as run
+    elif cmd == "campaign":
+        from .campaign.__main__ import main as run
     else:
         print(f"error: unknown command {cmd!r}: choose one of {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
