@@ -553,3 +553,43 @@ def test_sensor_parameters_are_data():
     assert "imu_gyro_noise" in SENSOR_PARAM_NAMES
     desc = p.describe()
     assert desc["imu_gyro_range"]["units"] == "rad/s" and "data" in desc["imu_gyro_range"]["source"]
+
+
+def test_suite_on_the_trimmed_plant_in_hover(plant, flight, trimmed):
+    """The real model's derivative in trimmed hover: accelerometer = -R^T g, range = slant height, no flow."""
+    v, e = flight
+    x = plant.hover_state(6.0, trimmed)
+    xdot, aux = plant.derivatives(x, trimmed.u)
+    p = SensorParams(**QUIET_IMU, **QUIET_CAM, range_noise_std=0.0, range_dropout_prob=0.0, range_quantum_m=0.0)
+    suite = SensorSuite(p, 0, v)
+    got = []
+    for k in range(60):
+        got.extend(suite.sample(k, k * DT_US, x, plant))
+    R = quat_to_dcm(x[3:7])
+    imu = [s for s in got if isinstance(s, ImuSample)]
+    # at rest in the air (v = omega = 0) the specific force is the body acceleration minus gravity
+    np.testing.assert_allclose(imu[0].accel, xdot[7:10] - R.T @ [0, 0, e.gravity], rtol=1e-6, atol=1e-6)
+    # and near -R^T g (trim is for the surface density; at 6 m the rotor lifts slightly less)
+    np.testing.assert_allclose(imu[0].accel, -R.T @ [0, 0, e.gravity], atol=5e-3)
+    np.testing.assert_allclose(imu[0].gyro, [0, 0, 0], atol=1e-9)
+    rng_s = [s for s in got if isinstance(s, RangeSample)]
+    assert rng_s[0].distance_m == pytest.approx(_expected_range(x, np.array([p.range_pos_x, p.range_pos_y,
+                                                                                 p.range_pos_z])), rel=1e-6)
+    tilt = [s for s in got if isinstance(s, TiltSample)]
+    assert tilt and not any(s.valid for s in tilt)
+    flow = [s for s in got if isinstance(s, FlowSample)]
+    assert flow and all(s.quality == 255 and abs(s.flow_x) < 1e-9 and abs(s.flow_y) < 1e-9 for s in flow)
+
+
+def test_bench_prints_the_figure():
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, str(root / "bench" / "sensors.py"), "--seconds", "2"], capture_output=True,
+                       text=True, timeout=300, cwd=root)
+    assert p.returncode == 0, p.stderr
+    m = re.fullmatch(r"sensors_us_per_tick (\d+(\.\d+)?)", p.stdout.strip().splitlines()[-1])
+    assert m and float(m.group(1)) > 0
