@@ -92,12 +92,11 @@ def _plot(args) -> int:
     path = Path(args.log)
     out = Path(args.out) if args.out else path.resolve().parent
     if path.suffix == ".tlog":
-        from .telemetry import load_tlog
+        from .telemetry import load_tlog, plot_telemetry
 
-        rec = load_tlog(path)
+        paths = plot_telemetry(load_tlog(path), out, path.stem)
     else:
-        rec = FlightRecord.load(path)
-    paths = plot_flight(rec, out, path.stem)
+        paths = plot_flight(FlightRecord.load(path), out, path.stem)
     _out(args, {"plots": paths}, "\n".join(paths))
     return 0
 
@@ -220,7 +219,10 @@ def main(argv=None) -> int:
 
     try:
         if args.cmd == "plot":
-            return _plot(args)
+            try:
+                return _plot(args)
+            except GcsError as exc:   # an unreadable log is bad input
+                raise ValueError(str(exc)) from None
         return run(args)
     except (MissionFileError, ConnectError, FlightLogError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

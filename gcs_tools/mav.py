@@ -315,3 +315,27 @@ class Vehicle:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def read_tlog(path: str):
+    """Messages of a MAVLink telemetry log (.tlog, as MAVProxy and ``--log`` write it), in order.
+
+    Raises ``GcsError`` if the file cannot be opened or holds no MAVLink at all."""
+    try:
+        log = mavutil.mavlink_connection(str(path), notimestamps=False, robust_parsing=True)
+    except OSError as exc:
+        raise GcsError(f"cannot read {path}: {exc}") from None
+    n = 0
+    try:
+        while True:
+            m = log.recv_match()
+            if m is None:
+                break
+            if m.get_type() == "BAD_DATA":
+                continue
+            n += 1
+            yield m
+    finally:
+        log.close()
+    if n == 0:
+        raise GcsError(f"{path}: no MAVLink messages (not a .tlog?)")
