@@ -593,3 +593,83 @@ def test_bench_prints_the_figure():
     assert p.returncode == 0, p.stderr
     m = re.fullmatch(r"sensors_us_per_tick (\d+(\.\d+)?)", p.stdout.strip().splitlines()[-1])
     assert m and float(m.group(1)) > 0
+
+
+def _fly_open_loop(plant, x, u_of_t, seconds, suite):
+    """Step the plant at 1 kHz with u(t), sampling the suite at 500 Hz; returns (states, samples per tick)."""
+    xs, per_tick = [], []
+    n = int(round(seconds * RATE))
+    for k in range(n + 1):
+        xs.append(x.copy())
+        per_tick.append(suite.sample(k, k * DT_US, x, plant))
+        if k == n:
+            break
+        for j in range(2):
+            t = k * 2e-3 + j * 1e-3
+            x = plant.step(x, u_of_t(t), t, 1e-3)
+    return np.array(xs), per_tick
+
+
+def _integrated_accel_velocity_change(xs, per_tick, g):
+    """Trapezoid integral of R f + g (NED) from the accelerometer readings along the true attitude."""
+    a = np.array([quat_to_dcm(x[3:7]) @ np.array(s[0].accel) + [0, 0, g] for x, s in zip(xs, per_tick, strict=True)])
+    return np.trapezoid(a, dx=1.0 / RATE, axis=0)
+
+
+def test_accelerometer_integrates_to_the_velocity_change_in_flight(plant, flight, trimmed):
+    v, e = flight
+    p = SensorParams(**QUIET_IMU, **QUIET_CAM)
+    u0 = np.array(trimmed.u)
+
+    def u(t):
+        return u0 + np.array([0.01 * math.sin(3 * t), math.radians(0.5) * math.sin(5 * t),
+                              -math.radians(0.5) * math.sin(4 * t), 0.0])
+
+    xs, per_tick = _fly_open_loop(plant, plant.hover_state(6.0, trimmed), u, 1.5, SensorSuite(p, 0, v))
+    dv_true = quat_to_dcm(xs[-1, 3:7]) @ xs[-1, 7:10] - quat_to_dcm(xs[0, 3:7]) @ xs[0, 7:10]
+    assert np.linalg.norm(dv_true) > 0.05  # it really manoeuvred
+    np.testing.assert_allclose(_integrated_accel_velocity_change(xs, per_tick, e.gravity), dv_true, atol=2e-3)
+    # the derotated flow is the translational flow of the true body velocity over the true height
+    T = 17 / RATE
+    n_checked = 0
+    for k, samples in enumerate(per_tick):
+        for s in samples:
+            if isinstance(s, FlowSample):
+                cap = k - 17
+                x = 0.5 * (xs[cap] + xs[cap - 17])
+                R = quat_to_dcm(x[3:7])
+                h = -x[2] / R[2, 2]
+                assert s.quality == 255
+                assert s.flow_x - s.gyro_x == pytest.approx(-x[8] * T / h, abs=2e-4)
+                assert s.flow_y - s.gyro_y == pytest.approx(x[7] * T / h, abs=2e-4)
+                n_checked += 1
+    assert n_checked > 30
+
+
+def test_ground_contact_shows_in_the_specific_force(plant, flight):
+    """A drop onto the ground: the accelerometer reads ~0 in free fall and the landing impulse on contact, and
+    its integral matches the velocity change (so the ground reaction is in the specific force)."""
+    v, e = flight
+    p = SensorParams(**QUIET_IMU)
+    x0 = plant.resting_state()
+    x0[2] -= 0.3  # 30 cm up
+    x0[17] = x0[20] = v.collective_min  # swashplates at idle collective already
+    idle = np.array([v.collective_min, 0.0, 0.0, 0.0])
+    suite = SensorSuite(p, 0, v)
+    xs, per_tick = _fly_open_loop(plant, x0, lambda t: idle, 1.5, suite)
+    az = np.array([s[0].accel[2] for s in per_tick])
+    assert abs(az[0]) < 0.1 * e.gravity  # free fall (only the idle rotors' small thrust and drag)
+    assert az.min() < -3 * e.gravity      # impact
+    assert az[-1] == pytest.approx(-e.gravity, abs=0.05)  # resting
+    incl = [s for samples in per_tick for s in samples if isinstance(s, TiltSample)]
+    assert not incl[0].valid and incl[-1].valid
+    dv_true = quat_to_dcm(xs[-1, 3:7]) @ xs[-1, 7:10] - quat_to_dcm(xs[0, 3:7]) @ xs[0, 7:10]
+    assert np.linalg.norm(xs[-1, 7:10]) < 0.01  # dropped from rest, came to rest on the ground
+    # The contact's damping force steps on at touchdown (~130 m/s^2 at 1.5 m/s), between two 2 ms samples: a
+    # point-sampled accelerometer's trapezoid integral is then off by up to step * dt / 2.  Without the ground
+    # reaction in the specific force the integral would miss the whole landing impulse (~1.5 m/s).
+    step = np.max(np.abs(np.diff(az)))
+    dv_imu = _integrated_accel_velocity_change(xs, per_tick, e.gravity)
+    assert abs(dv_imu[2] - dv_true[2]) < step / RATE / 2 + 0.01 < 0.2
+    v_impact = max(float((quat_to_dcm(x[3:7]) @ x[7:10])[2]) for x in xs)
+    assert v_impact > 1.4
