@@ -3,8 +3,8 @@
 Two figures: ``sample_from`` (the caller hands over the model's derivative, the suite's own cost) and
 ``sample`` (the suite evaluates ``model.derivatives`` itself with the plant's wind and density).  The
 state moves (position, attitude, rates change each tick) so the camera's geometry and every branch run; the
-wall time is averaged over ``--seconds`` simulated seconds.  The last line is ``sensors_us_per_tick <value>``
-(the ``sample_from`` figure, the suite's own budget).
+wall time is averaged over ``--seconds`` simulated seconds.  The last line is ``sensors_us_per_tick <value>``:
+the ``sample`` figure (derivative included: what ``sitl.runner`` calls today), the conservative one.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def main() -> None:
     us_truth = (time.perf_counter() - t0) / n * 1e6
     print(f"{n} ticks, {count} samples; sample_from {us_from:.2f} us/tick, sample (with derivative) "
           f"{us_plant:.2f} us/tick, truth {us_truth:.2f} us/call")
-    print(f"sensors_us_per_tick {us_from:.2f}")
+    print(f"sensors_us_per_tick {us_plant:.2f}")
 
 
 if __name__ == "__main__":

@@ -4,9 +4,9 @@
 its own Generator, ``_random.sensor_generator``), and is called once per control tick:
 
     suite = SensorSuite(SensorParams(), seed, vehicle)
-    samples = suite.sample(k, t_us, x, plant)            # list of autopilot.inputs samples arriving at tick k
-    samples = suite.sample_from(k, t_us, x, xdot, aux)   # same, with the model's derivative already evaluated
-    truth = suite.truth(t_us, x)                         # TruthSample: never give this to the estimator
+    samples = suite.sample(k, t_us, x, plant[, wind_ned])  # list of autopilot.inputs samples arriving at tick k
+    samples = suite.sample_from(k, t_us, x, xdot, aux)     # same, with the model's derivative already evaluated
+    truth = suite.truth(t_us, x)                           # TruthSample: never give this to the estimator
 
 ``k`` is the control tick (t_us = k x control period), ``x`` the plant state at that instant (``sitl.model``
 layout).  The IMU needs the body angular acceleration and the specific force at the CoM, i.e. the model's
@@ -86,11 +86,12 @@ class SensorSuite:
         self._aux = np.empty(model.NAUX)
         self._u = np.zeros(model.NU)
 
-    def sample(self, k: int, t_us: int, x: np.ndarray, plant) -> list[Sample]:
+    def sample(self, k: int, t_us: int, x: np.ndarray, plant, wind_ned: np.ndarray | None = None) -> list[Sample]:
         """Samples arriving at control tick k; evaluates the model's derivative at x with ``plant``'s constants,
-        wind (at t = t_us / 1e6) and density."""
-        model.derivatives(x, self._u, plant.wind_at(t_us * 1e-6, x), plant.density(x), plant.consts,
-                          self._xdot, self._aux)
+        density and wind at (t = t_us / 1e6, x) -- or ``wind_ned`` (NED air velocity, m/s) if the caller has
+        already evaluated it (a turbulent ``WindField`` costs ~7 us per evaluation)."""
+        w = plant.wind_at(t_us * 1e-6, x) if wind_ned is None else wind_ned
+        model.derivatives(x, self._u, w, plant.density(x), plant.consts, self._xdot, self._aux)
         return self.sample_from(k, t_us, x, self._xdot, self._aux)
 
     def sample_from(self, k: int, t_us: int, x: np.ndarray, xdot: np.ndarray, aux: np.ndarray) -> list[Sample]:
