@@ -673,3 +673,37 @@ def test_ground_contact_shows_in_the_specific_force(plant, flight):
     assert abs(dv_imu[2] - dv_true[2]) < step / RATE / 2 + 0.01 < 0.2
     v_impact = max(float((quat_to_dcm(x[3:7]) @ x[7:10])[2]) for x in xs)
     assert v_impact > 1.4
+
+
+_DIGEST_SCRIPT = """
+import hashlib, numpy as np
+from sitl import params
+from sitl.plant import Plant
+from sitl.sensors import SensorParams, SensorSuite
+v, e = params.load()
+plant = Plant(v, e)
+x = plant.hover_state(4.0)
+x[7:10] = (1.0, 0.5, 0.0)
+x[10:13] = (0.1, -0.05, 0.2)
+suite = SensorSuite(SensorParams(), 11, v)
+out = []
+for k in range(300):
+    x[0] += 2e-3
+    out.extend(suite.sample(k, k * 2000, x, plant))
+print(hashlib.sha256(repr(out).encode()).hexdigest())
+"""
+
+
+def test_same_seed_same_samples_in_another_process():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    runs = [subprocess.run([sys.executable, "-c", _DIGEST_SCRIPT], capture_output=True, text=True, timeout=300,
+                           cwd=root) for _ in range(2)]
+    for p in runs:
+        assert p.returncode == 0, p.stderr
+    here: dict = {}
+    exec(compile(_DIGEST_SCRIPT.replace("print(", "digest = ("), "<digest>", "exec"), here)
+    assert runs[0].stdout.strip() == runs[1].stdout.strip() == here["digest"]
