@@ -11,8 +11,9 @@ Saturation is handled explicitly and reported, with priorities:
   2. cyclic: when the tilt demand exceeds the +-cyclic limit on either axis, both axes are scaled by the
      same factor so the tilt *direction* is kept;
   3. antisymmetric collective (yaw) gets the collective headroom left by 1.
-``Allocation.saturated`` flags each channel; ``achieved`` is what the limited command will produce, which
-the controllers use for anti-windup.
+``Allocation.saturated`` flags each channel; ``achieved`` is what the limited command will produce on the
+linear model.  ``Allocator.allocate`` is the readable (numpy) form; the controllers run the same arithmetic
+compiled (``kernels.allocate`` over ``Allocator.consts``), and the tests check that the two agree.
 """
 
 from __future__ import annotations
@@ -52,10 +53,19 @@ class Allocator:
         self.cyc = model.cyclic_limit
         # margin so that the plant's own clipping never acts: the allocator is the one that limits
         self.eps = 1e-9
+        self.consts = self._pack()
 
-    def matrices(self) -> dict:
-        return {"M_col": self.M_col.tolist(), "M_cyc": self.M_cyc.tolist(),
-                "M_col_inv": self.M_col_inv.tolist(), "M_cyc_inv": self.M_cyc_inv.tolist()}
+    def _pack(self) -> np.ndarray:
+        """The allocation as the constants vector of the compiled kernel (``kernels.allocate``, ``A_*``)."""
+        from . import kernels as k
+
+        a = np.zeros(k.NA)
+        a[k.A_MCOL:k.A_MCOL + 4] = self.M_col_inv.ravel()
+        a[k.A_MCYC:k.A_MCYC + 4] = self.M_cyc_inv.ravel()
+        a[k.A_TRIM:k.A_TRIM + 4] = self.u_trim
+        a[k.A_D:k.A_D + 16] = self.D.ravel()
+        a[k.A_CMIN], a[k.A_CMAX], a[k.A_CYC], a[k.A_EPS] = self.cmin, self.cmax, self.cyc, self.eps
+        return a
 
     def allocate(self, dT: float, L: float, M: float, N: float) -> Allocation:
         """Map a thrust increment over hover trim dT (N, up) and body moments (N m) to the four inputs."""

@@ -11,17 +11,20 @@ Mixing through the allocation of eq. 12-13.  Anti-windup: an integrator whose ch
 allocation keeps the value it had before the step (conditional integration), on top of each PID's own
 output limits and back-calculation; the outer integrators also integrate only inside an error band
 around the setpoint (``band_*`` of the gains), so that a step's transient is not stored in them.
+
+The per-step arithmetic runs compiled (``kernels.baseline_step``); ``reference.ReferenceBaseline`` is the
+same law in plain Python, the specification the tests hold the kernel to.
 """
 
 from __future__ import annotations
 
-import math
+import numpy as np
 
 from ..hover_model import HoverModel
+from . import kernels as k
 from .allocation import Allocator
-from .base import Command, Controller, Setpoint, VehicleState, wrap_pi
+from .base import Command, Controller, ControllerError, Setpoint, VehicleState
 from .gains import BaselineGains
-from .pid import PID
 
 
 class BaselineController(Controller):
@@ -33,63 +36,48 @@ class BaselineController(Controller):
             from .tuning_defaults import baseline_gains
 
             gains = baseline_gains(model.vehicle)
-        self.gains = gains
         self.alloc = Allocator(model)
-        self.reset()
+        self._A = self.alloc.consts
+        self._info = np.zeros(k.NBLI)
+        self.gains = gains
+
+    @property
+    def gains(self) -> BaselineGains:
+        return self._gains
+
+    @gains.setter
+    def gains(self, g: BaselineGains) -> None:
+        """Set the gains (packs the kernel's arrays) and reset the controller's state."""
+        for name, on_measurement in (("horizontal", False), ("heave", False), ("yaw", True), ("roll", True),
+                                     ("pitch", True)):
+            if getattr(g, name).derivative_on_measurement != on_measurement:
+                where = "the measured rate" if on_measurement else "the error rate"
+                raise ControllerError(f"baseline {name} loop: its derivative acts on {where}")
+        m = self.model
+        c = np.zeros(k.NBL)
+        c[k.BL_MASS], c[k.BL_GRAV] = m.mass, m.gravity
+        c[k.BL_IX], c[k.BL_IY], c[k.BL_IZ] = np.asarray(m.inertia, dtype=float)
+        c[k.BL_TMAX] = g.max_tilt
+        c[k.BL_BAND_H], c[k.BL_BAND_Z], c[k.BL_BAND_Y] = g.band_horizontal, g.band_heave, g.band_yaw
+        self._gains = g
+        self._C = c
+        self._G = k.pid_rows([g.horizontal, g.horizontal, g.heave, g.yaw, g.roll, g.pitch])
+        self._S = np.zeros((6, k.NS))
 
     def reset(self) -> None:
-        g = self.gains
-        self.pid_n = PID(g.horizontal)
-        self.pid_e = PID(g.horizontal)
-        self.pid_h = PID(g.heave)
-        self.pid_y = PID(g.yaw)
-        self.pid_r = PID(g.roll)
-        self.pid_p = PID(g.pitch)
+        self._S.fill(0.0)
 
     def step(self, state: VehicleState, sp: Setpoint, dt: float) -> Command:
-        m = self.model
-        roll, pitch, yaw = state.euler()
-        pos, vel = state.position, state.velocity
-        p, q, r = state.rates
-        held = [pid.i_term for pid in (self.pid_n, self.pid_e, self.pid_h, self.pid_y)]
-        # outer loop: horizontal position in the ground frame
-        a_n = self.pid_n.step(sp.position[0] - pos[0], dt, error_rate=sp.velocity[0] - vel[0],
-                              feedforward=sp.acceleration[0])
-        a_e = self.pid_e.step(sp.position[1] - pos[1], dt, error_rate=sp.velocity[1] - vel[1],
-                              feedforward=sp.acceleration[1])
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        a_x = cy * a_n + sy * a_e
-        a_y = -sy * a_n + cy * a_e
-        g = m.gravity
-        tmax = self.gains.max_tilt
-        theta_ref = min(max(-a_x / g, -tmax), tmax)
-        phi_ref = min(max(a_y / g, -tmax), tmax)
-        # inner loops
-        d_r = self.pid_r.step(phi_ref - roll, dt, measurement_rate=p)
-        d_p = self.pid_p.step(theta_ref - pitch, dt, measurement_rate=q)
-        h, hdot = -pos[2], -vel[2]
-        d_h = self.pid_h.step(sp.position[2] * -1.0 - h, dt, error_rate=-sp.velocity[2] - hdot,
-                              feedforward=-sp.acceleration[2])
-        d_y = self.pid_y.step(wrap_pi(sp.yaw - yaw), dt, measurement_rate=r)
-        I = m.inertia
-        al = self.alloc.allocate(m.mass * d_h, I[0] * d_r, I[1] * d_p, I[2] * d_y)
-        sat = al.saturated
-        gg = self.gains
-        en, ee = sp.position[0] - pos[0], sp.position[1] - pos[1]
-        outside_h = math.hypot(en, ee) > gg.band_horizontal
-        # conditional integration: against allocation limits and outside the error bands
-        for pid, hold, flag in (
-            (self.pid_h, held[2], sat[0] or abs(sp.position[2] - pos[2]) > gg.band_heave),
-            (self.pid_y, held[3], sat[3] or abs(wrap_pi(sp.yaw - yaw)) > gg.band_yaw),
-            (self.pid_n, held[0], sat[1] or sat[2] or outside_h),
-            (self.pid_e, held[1], sat[1] or sat[2] or outside_h),
-        ):
-            if flag:
-                pid.hold_integrator(hold)
-        self._info = {"phi_ref": phi_ref, "theta_ref": theta_ref, "accel_ref_ne": (a_n, a_e),
-                      "demand": al.demand, "achieved": al.achieved}
-        return Command(u=al.u, saturated=sat)
+        u = np.empty(4)
+        sat = np.empty(4, dtype=np.bool_)
+        if k.baseline_step(state.position, state.velocity, state.quaternion, state.rates, sp.position,
+                           sp.velocity, sp.acceleration, sp.yaw, dt, self._C, self._A, self._G, self._S,
+                           u, sat, self._info):
+            raise ControllerError(f"baseline controller: non-finite state or setpoint, or bad dt ({dt!r})")
+        return Command(u=u, saturated=sat)
 
     def last_info(self) -> dict:
-        return dict(self._info)
-
+        i = self._info.copy()
+        return {"phi_ref": float(i[k.BLI_PHI_REF]), "theta_ref": float(i[k.BLI_THETA_REF]),
+                "accel_ref_ne": (float(i[k.BLI_ACC_NE]), float(i[k.BLI_ACC_NE + 1])),
+                "demand": i[k.BLI_DEMAND:k.BLI_DEMAND + 4], "achieved": i[k.BLI_ACHIEVED:k.BLI_ACHIEVED + 4]}

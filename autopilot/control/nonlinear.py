@@ -19,6 +19,13 @@ Thesis eq. 14 writes gravity along -e3 and thrust along +R e3 (e3 up).  Here, in
   rates:     alpha = PI_R(w_d - w) - D_R w,  tau_c = J alpha + w x J w
   allocation (eq. 15): [T_c - T_hover, tau_c] -> theta_s0, theta_a0, theta_lc, theta_ls.
 The horizontal acceleration demand is limited so that the tilt stays below ``max_tilt``.
+
+Anti-windup: the velocity PIs have their own output limits and back-calculation; the tilt limit feeds the
+delivered acceleration back to them; the rate integrators keep their value when their allocation channel
+saturates, and the vertical velocity integrator stops moving further into a saturated collective.
+
+The per-step arithmetic runs compiled (``kernels.nonlinear_step``); ``reference.ReferenceNonlinear`` is the
+same law in plain Python, the specification the tests hold the kernel to.
 """
 
 from __future__ import annotations
@@ -28,69 +35,18 @@ import math
 import numpy as np
 
 from ..hover_model import HoverModel
+from . import kernels as k
 from .allocation import Allocator
-from .base import Command, Controller, Setpoint, VehicleState
+from .base import Command, Controller, ControllerError, Setpoint, VehicleState
 from .gains import NonlinearGains
-from .pid import PID
-
-
-def quat_mul(a, b) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
-
-
-def dcm_to_quat(R) -> np.ndarray:
-    """Rotation matrix (body->world) to a unit quaternion (w, x, y, z), w >= 0 (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= math.sqrt(float(q @ q))
-    return q if q[0] >= 0 else -q
-
-
-def cross3(a, b) -> np.ndarray:
-    """3-vector cross product (numpy.cross costs ~40 us per call on such small vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _norm3(a) -> float:
-    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-
-
-def desired_attitude(f_c: np.ndarray, yaw_d: float) -> np.ndarray:
-    """R_p from the desired force (NED) and heading: body z along -f_c, body x toward the heading."""
-    b3 = -f_c / _norm3(f_c)
-    b1d = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
-    b2 = cross3(b3, b1d)
-    n2 = _norm3(b2)
-    if n2 < 1e-6:  # thrust axis along the heading: keep any orthogonal axis
-        b2 = cross3(b3, np.array([0.0, 1.0, 0.0]))
-        n2 = _norm3(b2)
-    b2 /= n2
-    b1 = cross3(b2, b3)
-    return np.column_stack([b1, b2, b3])
+from .reference import cross3, dcm_to_quat, desired_attitude, quat_mul  # noqa: F401  (public helpers)
 
 
 class NonlinearController(Controller):
     name = "nonlinear"
     # anti-windup of the vertical velocity integrator against the collective limit (conditional
-    # integration, as the rate loops have against theirs); False only to show the windup it prevents
+    # integration, as the rate loops have against theirs); False only to show the windup it prevents.
+    # Read when the gains are set (construction).
     vertical_hold = True
 
     def __init__(self, model: HoverModel, gains: NonlinearGains | None = None):
@@ -99,83 +55,52 @@ class NonlinearController(Controller):
             from .tuning_defaults import nonlinear_gains
 
             gains = nonlinear_gains(model.vehicle)
-        self.gains = gains
         self.alloc = Allocator(model)
-        self.thrust_hover = model.mass * model.gravity
-        self.J = np.asarray(model.inertia, dtype=float)
-        self.reset()
+        self._A = self.alloc.consts
+        self._info = np.zeros(k.NNLI)
+        self.gains = gains
+
+    @property
+    def gains(self) -> NonlinearGains:
+        return self._gains
+
+    @gains.setter
+    def gains(self, g: NonlinearGains) -> None:
+        """Set the gains (packs the kernel's arrays) and reset the controller's state."""
+        for name in ("vel_horizontal", "vel_vertical"):
+            if getattr(g, name).kd != 0.0:
+                raise ControllerError(f"{name}: the velocity loops are PI (the margins tool models them so); "
+                                      "kd must be 0")
+        m = self.model
+        c = np.zeros(k.NNL)
+        c[k.NL_MASS], c[k.NL_GRAV] = m.mass, m.gravity
+        c[k.NL_JX], c[k.NL_JY], c[k.NL_JZ] = np.asarray(m.inertia, dtype=float)
+        c[k.NL_THOVER] = m.mass * m.gravity
+        c[k.NL_KPH], c[k.NL_KPV] = g.kp_horizontal, g.kp_vertical
+        c[k.NL_KATT_RP], c[k.NL_KATT_YAW] = g.k_att_rp, g.k_att_yaw
+        c[k.NL_VMAX_H], c[k.NL_VMAX_V] = g.max_speed_horizontal, g.max_speed_vertical
+        c[k.NL_TAN_TILT] = math.tan(g.max_tilt)
+        c[k.NL_VHOLD] = float(bool(self.vertical_hold))
+        self._gains = g
+        self._C = c
+        self._G = k.pid_rows([g.vel_horizontal, g.vel_horizontal, g.vel_vertical,
+                              g.rate_rp, g.rate_rp, g.rate_yaw])
+        self._S = np.zeros((6, k.NS))
 
     def reset(self) -> None:
-        g = self.gains
-        self.pid_v = [PID(g.vel_horizontal), PID(g.vel_horizontal), PID(g.vel_vertical)]
-        self.pid_w = [PID(g.rate_rp), PID(g.rate_rp), PID(g.rate_yaw)]
-
-    def _rate_pid(self, i: int, error: float, rate: float, dt: float) -> float:
-        pid = self.pid_w[i]
-        if pid.gains.derivative_on_measurement:
-            return pid.step(error, dt, measurement=rate)
-        return pid.step(error, dt)
+        self._S.fill(0.0)
 
     def step(self, state: VehicleState, sp: Setpoint, dt: float) -> Command:
-        g = self.gains
-        m = self.model
-        grav = m.gravity
-        pos, vel = state.position, state.velocity
-        # --- position -> velocity reference (speed-limited)
-        ep = sp.position - pos
-        v_ref = np.array([g.kp_horizontal * ep[0], g.kp_horizontal * ep[1], g.kp_vertical * ep[2]])
-        vh = math.hypot(v_ref[0], v_ref[1])
-        if vh > g.max_speed_horizontal:
-            v_ref[:2] *= g.max_speed_horizontal / vh
-        v_ref[2] = min(max(v_ref[2], -g.max_speed_vertical), g.max_speed_vertical)
-        v_ref = v_ref + sp.velocity
-        # --- saturated PI on velocity -> acceleration command
-        ev = v_ref - vel
-        held_vz = self.pid_v[2].i_term
-        a_c = np.array([self.pid_v[i].step(ev[i], dt, feedforward=sp.acceleration[i]) for i in range(3)])
-        # tilt limit: |a_h| <= (g - a_z) tan(max_tilt); scale the horizontal PIs' outputs together
-        a_h_max = max(grav - a_c[2], 0.2 * grav) * math.tan(g.max_tilt)
-        ah = math.hypot(a_c[0], a_c[1])
-        if ah > a_h_max:
-            scale = a_h_max / ah
-            for i in range(2):
-                self.pid_v[i].limit_output(a_c[i] * scale)
-            a_c[:2] *= scale
-        f_c = m.mass * (a_c - np.array([0.0, 0.0, grav]))
-        if f_c[2] > -0.1 * m.mass * grav:  # never ask for less than 10 % of hover thrust upward
-            f_c[2] = -0.1 * m.mass * grav
-        R = state.dcm()
-        thrust = float(-f_c @ R[:, 2])
-        # --- attitude: quaternion error -> rate reference
-        R_p = desired_attitude(f_c, sp.yaw)
-        q_p = dcm_to_quat(R_p)
-        qc = state.quaternion
-        q_e = quat_mul(np.array([qc[0], -qc[1], -qc[2], -qc[3]]), q_p)
-        sgn = 1.0 if q_e[0] >= 0 else -1.0
-        w_d = 2.0 * sgn * q_e[1:] * np.array([g.k_att_rp, g.k_att_rp, g.k_att_yaw])
-        # --- rate PID: the derivative acts on the measured rate w (D_R w above), differenced and filtered
-        # by the block: kd s/(tau_d s + 1) w in the linear model (design/loops.py), its backward-Euler
-        # discretisation here
-        w = state.rates
-        held = [pid.i_term for pid in self.pid_w]
-        alpha = np.array([self._rate_pid(i, w_d[i] - w[i], w[i], dt) for i in range(3)])
-        tau = self.J * alpha + cross3(w, self.J * w)
-        al = self.alloc.allocate(thrust - self.thrust_hover, tau[0], tau[1], tau[2])
-        sat = al.saturated
-        for i, ch in ((0, 1), (1, 2), (2, 3)):
-            if sat[ch]:
-                self.pid_w[i].hold_integrator(held[i])
-        if sat[0] and self.vertical_hold:
-            # collective at a limit: keep the vertical velocity integrator from moving further into it
-            # (at the upper limit the thrust asked for is too high: a_c,z too negative, NED)
-            upper = al.u[0] > 0.5 * (self.alloc.cmin + self.alloc.cmax)
-            di = self.pid_v[2].i_term - held_vz
-            if (upper and di < 0.0) or (not upper and di > 0.0):
-                self.pid_v[2].hold_integrator(held_vz)
-        self._info = {"v_ref": v_ref, "a_c": a_c, "thrust": thrust, "w_d": w_d, "q_e": q_e,
-                      "demand": al.demand, "achieved": al.achieved}
-        return Command(u=al.u, saturated=sat)
+        u = np.empty(4)
+        sat = np.empty(4, dtype=np.bool_)
+        if k.nonlinear_step(state.position, state.velocity, state.quaternion, state.rates, sp.position,
+                            sp.velocity, sp.acceleration, sp.yaw, dt, self._C, self._A, self._G, self._S,
+                            u, sat, self._info):
+            raise ControllerError(f"nonlinear controller: non-finite state or setpoint, or bad dt ({dt!r})")
+        return Command(u=u, saturated=sat)
 
     def last_info(self) -> dict:
-        return dict(self._info)
-
+        i = self._info.copy()
+        return {"v_ref": i[k.NLI_VREF:k.NLI_VREF + 3], "a_c": i[k.NLI_AC:k.NLI_AC + 3],
+                "thrust": float(i[k.NLI_THRUST]), "w_d": i[k.NLI_WD:k.NLI_WD + 3], "q_e": i[k.NLI_QE:k.NLI_QE + 4],
+                "demand": i[k.NLI_DEMAND:k.NLI_DEMAND + 4], "achieved": i[k.NLI_ACHIEVED:k.NLI_ACHIEVED + 4]}
