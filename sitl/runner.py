@@ -1,11 +1,26 @@
-"""Fast in-process runner: the plant, the sensors and the flight core wired directly, no sockets.
+"""The plant side of a flight, shared by both shells, and the fast in-process shell.
 
-Physics at ``PHYSICS_RATE`` (1000 Hz), control at ``CONTROL_RATE`` (500 Hz, the flight core's): every
-``PHYSICS_RATE // CONTROL_RATE`` physics steps the core is stepped once with the samples that arrived (and the
-true state, for truth feedback); its command acts from the next control period (zero-order hold).
-Simulation time is the only clock; the wind and the sensors are seeded from the run's seed, so the same seed
-gives the same flight bit for bit.  The two-process shell (``sitl.hil``, ``autopilot.__main__``) runs the
-same core and plant and must give the same flight.
+``PlantSide`` is everything the simulator does per control tick: sample the sensors and the ground truth at
+the tick's state, hold the command, step the physics (``PHYSICS_RATE``, 1000 Hz, fixed-step RK4) to the next
+tick, log, and check that the flight is still a flight (tilt, divergence, limit cycles).  Two shells drive it:
+
+- ``InProcessRunner`` (here) steps the flight core (``autopilot.core.FlightCore``) directly, no sockets;
+- the sitl process (``sitl.hil``) exchanges the same samples and commands with the autopilot process over the
+  lockstep MAVLink link (``autopilot.mavlink_hil``).
+
+Per tick k (t_k = k / CONTROL_RATE), in this order in both shells:
+
+    t_us, samples, truth = side.observe()        # state x_k, sensors at x_k (IMU first), truth; logs x_k, u_k
+    ... the core computes the command from (samples, truth) ...
+    side.advance()                                # physics x_k -> x_{k+1} with the command held since t_k
+    side.command(controls, armed)                 # the core's command from tick k: acts from t_{k+1}
+    side.record(setpoint, est, saturated)         # what the core flew at tick k; stability checks
+
+The command computed from tick k's samples acts from t_{k+1} (one control period of computation delay, as on
+a real flight computer): that is what lets the two-process shell step the plant while the autopilot computes.
+Commands cross the HIL channel encoding (``autopilot.actuators`` -> ``sitl.actuators``) in both shells, and the
+setpoints logged are rounded through float32 (the link's precision), so both shells log bit-identical flights.
+Simulation time is the only clock (the wall time measured is reported, never used).
 """
 
 from __future__ import annotations
@@ -20,13 +35,14 @@ import numpy as np
 from autopilot.actuators import encode_controls
 from autopilot.control.base import Controller, Setpoint
 from autopilot.core import CONTROL_PERIOD_US, CONTROL_RATE, FlightCore, TrajectoryGuidance
-from autopilot.inputs import TruthSample
+from autopilot.hil_link import initial_condition
 
 from . import model
 from .actuators import decode_controls
 from .environment import WindField
 from .params import EnvironmentParams, VehicleParams
-from .plant import Plant, PlantError, quat_to_dcm, quat_to_euler, tilt_angle
+from .plant import Plant, PlantError, quat_to_euler, tilt_angle
+from .sensors import truth_sample
 
 PHYSICS_RATE = 1000
 assert PHYSICS_RATE % CONTROL_RATE == 0
@@ -42,55 +58,209 @@ MAX_CHATTER_JUMPS = 10                 # ... command jumps of over half an actua
 class FlightLog:
     t: np.ndarray                 # s, control instants
     state: np.ndarray             # (n, model.NX) plant state at those instants
-    ref: np.ndarray               # (n, 4) reference position NED + yaw
-    u: np.ndarray                 # (n, 4) commands [theta_s0, theta_lc, theta_ls, theta_a0] rad
+    ref: np.ndarray               # (n, 4) reference position NED + yaw (float32-rounded, as on the link)
+    u: np.ndarray                 # (n, 4) commands applied [theta_s0, theta_lc, theta_ls, theta_a0] rad
     saturated: np.ndarray         # (n,) any allocation channel at a limit
     wind: np.ndarray              # (n, 3) NED air velocity at the vehicle
     stable: bool = True
     reason: str = ""
     est: np.ndarray | None = None  # (n, 10) the core's state estimate: position NED, velocity NED, quaternion
-    stable: bool = True
-    reason: str = ""
     wall_time_s: float = 0.0
 
 
 ReferenceFn = Callable[[float], Setpoint]
-
-
-def truth_sample(t_us: int, x: np.ndarray) -> TruthSample:
-    """The plant's true state as the flight software's ``TruthSample`` (float32-rounded, as on the link)."""
-    R = quat_to_dcm(x[3:7])
-    v = R @ x[7:10]
-    f = _f32
-    return TruthSample(t_us, (f(x[0]), f(x[1]), f(x[2])), (f(v[0]), f(v[1]), f(v[2])),
-                       (f(x[3]), f(x[4]), f(x[5]), f(x[6])), (f(x[10]), f(x[11]), f(x[12])))
+__all__ = ["FlightLog", "InProcessRunner", "PlantSide", "PHYSICS_RATE", "truth_sample"]
 
 
 def _f32(v) -> float:
     return float(np.float32(v))
 
 
-class InProcessRunner:
-    """The in-process shell: plant + sensors + the flight core, wired directly (no sockets).
+class PlantSide:
+    """Plant + sensors + truth + held command + log + stability checks, stepped once per control tick."""
 
-    Each control tick k (t_k = k / CONTROL_RATE): the sensors are sampled from the plant state at t_k, the
-    core is stepped with the samples that arrive at t_k (and the true state, for ``feedback="truth"``), and
-    its command is applied from t_{k+1} (one control period of computation delay, as in the two-process
-    shell, where the autopilot computes while the plant steps).  The command crosses the same HIL encoding
-    (``autopilot.actuators`` -> ``sitl.actuators``) as on the link, so both shells fly bit-identical flights.
-    ``u0`` is the command held during the first period (trim for a hover start, idle for a ground start).
+    def __init__(self, vehicle: VehicleParams, env: EnvironmentParams, seed: int = 0,
+                 wind: WindField | None = None, sensors=None, u0=None):
+        self.vehicle, self.env, self.seed = vehicle, env, seed
+        self.wind = WindField.from_params(env, seed) if wind is None else wind
+        self.plant = Plant(vehicle, env, self.wind)
+        self.sensors = sensors
+        self.idle_collective = vehicle.collective_min
+        self.idle_u = np.array([vehicle.collective_min, 0.0, 0.0, 0.0])
+        self.u0 = self.idle_u.copy() if u0 is None else np.asarray(u0, dtype=float).copy()
+        self.sub = PHYSICS_RATE // CONTROL_RATE
+        self.dt = 1.0 / PHYSICS_RATE
+        self._half_range = 0.5 * np.array([vehicle.collective_max - vehicle.collective_min,
+                                           2 * vehicle.cyclic_max, 2 * vehicle.cyclic_max,
+                                           vehicle.collective_max - vehicle.collective_min])
+        self.k = -1
+
+    RING = 1024   # ticks kept with keep=False (> the chatter window)
+
+    # ---- lifecycle
+    def start(self, x0: np.ndarray, duration: float | None, keep: bool = True) -> None:
+        """Begin a flight at state ``x0``; ``duration`` (s) sizes the log (None: unbounded).  ``keep=False``
+        keeps only the last ``RING`` ticks (a ring: for endless runs, whose record is the tlog)."""
+        self.n_ctrl = None if duration is None else int(round(duration * CONTROL_RATE))
+        self.ring = not keep
+        cap = self.RING if self.ring else ((self.n_ctrl + 1) if self.n_ctrl is not None else 4096)
+        self._alloc(cap)
+        self.x = np.array(x0, dtype=float)
+        self._bufs = (np.empty_like(self.x), np.empty_like(self.x))
+        self.u_applied = self.u0.copy()
+        self._u_next = np.empty(4)
+        _, _, yaw0 = quat_to_euler(self.x[3:7])
+        self.sp_last = np.array([_f32(self.x[0]), _f32(self.x[1]), _f32(self.x[2]), _f32(yaw0)])
+        self.on_ground0 = bool(self.x[2] > -self.vehicle.leg_z - 0.05)
+        self.stable, self.reason = True, ""
+        self.done = False
+        self._plant_error = ""
+        self._n_jumps = 0
+        self.k = -1
+        self.n = 0
+        self._wall0 = time.perf_counter()
+
+    def _alloc(self, cap: int) -> None:
+        self.T = np.empty(cap)
+        self.X = np.empty((cap, model.NX))
+        self.REF = np.empty((cap, 4))
+        self.U = np.empty((cap, 4))
+        self.EST = np.full((cap, 10), np.nan)
+        self.SAT = np.zeros(cap, dtype=bool)
+        self.W = np.empty((cap, 3))
+        self.JUMP = np.zeros(cap, dtype=bool)
+
+    def _grow(self) -> None:
+        old = (self.T, self.X, self.REF, self.U, self.EST, self.SAT, self.W, self.JUMP)
+        self._alloc(2 * len(self.T))
+        for new, o in zip((self.T, self.X, self.REF, self.U, self.EST, self.SAT, self.W, self.JUMP), old,
+                          strict=True):
+            new[:len(o)] = o
+
+    @property
+    def t_us(self) -> int:
+        return self.k * CONTROL_PERIOD_US
+
+    @property
+    def last_tick(self) -> bool:
+        return self.n_ctrl is not None and self.k >= self.n_ctrl
+
+    # ---- per tick
+    def observe(self):
+        """Tick k: -> (t_us, samples arriving at t_k, truth at x_k).  Logs x_k and the command held at t_k."""
+        self.k += 1
+        k = self.k
+        if self.ring:
+            i = k % self.RING
+        else:
+            i = k
+            if k >= len(self.T):
+                self._grow()
+        self.i = i
+        t_us = k * CONTROL_PERIOD_US
+        t = k * (self.sub * self.dt)
+        x = self.x
+        self.T[i], self.X[i] = t, x
+        self.U[i] = self.u_applied
+        self.W[i] = self.plant.wind_at(t, x)
+        self.n = min(k + 1, len(self.T)) if self.ring else k + 1
+        samples = self.sensors.sample(k, t_us, x, self.plant) if self.sensors is not None else ()
+        return t_us, samples, truth_sample(t_us, x)
+
+    def advance(self) -> None:
+        """Physics x_k -> x_{k+1} with the command held since t_k.  A plant failure ends the run after tick k
+        is recorded (``record`` reports it)."""
+        if self._plant_error:
+            return
+        t = self.k * (self.sub * self.dt)
+        x = self.x
+        try:
+            for j in range(self.sub):
+                x = self.plant.step(x, self.u_applied, t + j * self.dt, self.dt, self._bufs[j % 2])
+            self.x = x.copy()
+        except PlantError as exc:
+            self._plant_error = str(exc)
+
+    def command(self, controls, armed: bool) -> None:
+        """The core's command from tick k (16 HIL controls, armed flag): it acts from t_{k+1}."""
+        decode_controls(controls, armed, self.idle_collective, self._u_next)
+        self.u_applied, self._u_next = self._u_next, self.u_applied
+
+    def record(self, setpoint, est=None, saturated: bool = False) -> bool:
+        """What the core flew at tick k: ``setpoint`` (n, e, d, yaw) or None (idle: the last one is held),
+        ``est`` the 10-vector estimate (or None).  Runs the stability checks; returns False once the run ends
+        (diverged, limit cycle, plant failure, or the last tick)."""
+        k, i = self.k, self.i
+        if setpoint is not None:
+            sp = self.sp_last
+            sp[0], sp[1], sp[2], sp[3] = (_f32(setpoint[0]), _f32(setpoint[1]), _f32(setpoint[2]),
+                                          _f32(setpoint[3]))
+        self.REF[i] = self.sp_last
+        self.SAT[i] = saturated
+        if est is not None:
+            self.EST[i] = est
+        x = self.X[i]
+        t = self.T[i]
+        tilt = float(tilt_angle(x[3:7]))
+        err = math.sqrt(float((x[0] - self.sp_last[0]) ** 2 + (x[1] - self.sp_last[1]) ** 2
+                              + (x[2] - self.sp_last[2]) ** 2))
+        if not np.all(np.isfinite(x)):
+            self.stable, self.reason = False, f"non-finite state at t = {t:.2f} s"
+        elif tilt > MAX_TILT_STABLE:
+            self.stable, self.reason = False, f"tilt {math.degrees(tilt):.0f} deg at t = {t:.2f} s (diverged)"
+        elif err > MAX_ERROR_STABLE:
+            self.stable, self.reason = False, f"position error {err:.0f} m at t = {t:.2f} s (diverged)"
+        nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
+        U, cap = self.U, len(self.U)
+        jump = k > 0 and bool(np.any(np.abs(U[i] - U[(k - 1) % cap]) > self._half_range))
+        old = int(self.JUMP[(k - nwin) % cap]) if k >= nwin else 0
+        self.JUMP[i] = jump
+        self._n_jumps += int(jump) - old
+        if self.stable and self._n_jumps > MAX_CHATTER_JUMPS:
+            self.stable, self.reason = False, (
+                f"limit cycle: {self._n_jumps} actuator commands jumped by over half their range in the "
+                f"{CHATTER_WINDOW_S:g} s before t = {t:.2f} s (saturated oscillation)")
+        if self.stable and self._plant_error:
+            self.stable, self.reason = False, self._plant_error
+        if not self.stable or self.last_tick:
+            self.done = True
+        return not self.done
+
+    def finish(self) -> FlightLog:
+        """The flight log (with ``keep=False``: only the last ticks, oldest first)."""
+        n = self.n
+        if self.ring and self.k + 1 > self.RING:
+            order = np.roll(np.arange(self.RING), -((self.k + 1) % self.RING))
+            for name in ("T", "X", "REF", "U", "SAT", "W", "EST"):
+                setattr(self, name, getattr(self, name)[order])
+        return FlightLog(t=self.T[:n].copy(), state=self.X[:n].copy(), ref=self.REF[:n].copy(),
+                         u=self.U[:n].copy(), saturated=self.SAT[:n].copy(), wind=self.W[:n].copy(),
+                         est=self.EST[:n].copy(), stable=self.stable, reason=self.reason,
+                         wall_time_s=time.perf_counter() - self._wall0)
+
+
+def core_estimate(core: FlightCore) -> np.ndarray | None:
+    st = core.record.state
+    if st is None:
+        return None
+    return np.concatenate((st.position, st.velocity, st.quaternion))
+
+
+class InProcessRunner:
+    """The in-process shell: ``PlantSide`` + the flight core, wired directly (no sockets).
+
+    The core is reset from the first truth sample (``autopilot.hil_link.initial_condition``, as the autopilot
+    process does) and armed; ``u0`` is the command held during the first period (trim for a hover start, idle
+    for a ground start).  Same seed, same flight, bit for bit, as the two-process shell.
     """
 
     def __init__(self, vehicle: VehicleParams, env: EnvironmentParams, core: FlightCore, seed: int = 0,
                  wind: WindField | None = None, sensors=None, u0=None):
-        self.vehicle, self.env = vehicle, env
-        self.wind = WindField.from_params(env, seed) if wind is None else wind
-        self.plant = Plant(vehicle, env, self.wind)
+        self.side = PlantSide(vehicle, env, seed, wind, sensors, u0)
+        self.vehicle, self.env, self.seed = vehicle, env, seed
+        self.wind, self.plant, self.sensors = self.side.wind, self.side.plant, sensors
         self.core = core
-        self.sensors = sensors
-        self.seed = seed
-        self.idle_u = np.array([vehicle.collective_min, 0.0, 0.0, 0.0])
-        self.u0 = self.idle_u.copy() if u0 is None else np.asarray(u0, dtype=float).copy()
+        self.u0 = self.side.u0
 
     @classmethod
     def with_controller(cls, vehicle, env, controller: Controller, reference: ReferenceFn, seed: int = 0,
@@ -100,80 +270,21 @@ class InProcessRunner:
         return cls(vehicle, env, core, seed=seed, **kw)
 
     def run(self, x0: np.ndarray, duration: float, on_ground: bool | None = None) -> FlightLog:
-        dt = 1.0 / PHYSICS_RATE
-        sub = PHYSICS_RATE // CONTROL_RATE
-        dtc = sub * dt
-        n_ctrl = int(round(duration * CONTROL_RATE))
-        T = np.empty(n_ctrl + 1)
-        X = np.empty((n_ctrl + 1, model.NX))
-        REF = np.empty((n_ctrl + 1, 4))
-        U = np.empty((n_ctrl + 1, 4))
-        EST = np.full((n_ctrl + 1, 10), np.nan)
-        SAT = np.zeros(n_ctrl + 1, dtype=bool)
-        W = np.empty((n_ctrl + 1, 3))
-        x = np.array(x0, dtype=float)
-        bufs = (np.empty_like(x), np.empty_like(x))
-        stable, reason = True, ""
-        jumps = np.zeros(n_ctrl + 1, dtype=bool)
-        n_jumps = 0
-        half_range = 0.5 * np.array([self.vehicle.collective_max - self.vehicle.collective_min,
-                                     2 * self.vehicle.cyclic_max, 2 * self.vehicle.cyclic_max,
-                                     self.vehicle.collective_max - self.vehicle.collective_min])
-        core = self.core
+        side, core = self.side, self.core
+        side.start(x0, duration)
         if on_ground is None:
-            on_ground = bool(x[2] > -self.vehicle.leg_z - 0.05)
-        _, _, yaw0 = quat_to_euler(x[3:7])
-        core.reset(0, x[0:3], yaw0, on_ground=on_ground, armed=True)
-        sensors = self.sensors
-        u_applied = self.u0.copy()
-        u_next = np.empty(4)
-        idle_coll = self.vehicle.collective_min
-        sp_last = np.array([x[0], x[1], x[2], yaw0])
-        wall0 = time.perf_counter()
-        k = 0
-        for k in range(n_ctrl + 1):
-            t = k * dtc
-            t_us = k * CONTROL_PERIOD_US
-            truth = truth_sample(t_us, x)
-            samples = sensors.sample(k, t_us, x, self.plant) if sensors is not None else ()
+            on_ground = side.on_ground0
+        while True:
+            t_us, samples, truth = side.observe()
+            if side.k == 0:
+                pos, yaw = initial_condition(truth)
+                core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
             out = core.step(t_us, samples, truth)
             rec = core.record
             sp = rec.setpoint
-            if sp is not None:
-                sp_last[:3], sp_last[3] = sp.position, sp.yaw
-            st = rec.state
-            T[k], X[k] = t, x
-            REF[k] = sp_last
-            U[k], SAT[k] = u_applied, bool(np.any(out.saturated))
-            EST[k, 0:3], EST[k, 3:6], EST[k, 6:10] = st.position, st.velocity, st.quaternion
-            W[k] = self.plant.wind_at(t, x)
-            tilt = float(tilt_angle(x[3:7]))
-            err = float(np.linalg.norm(x[0:3] - sp_last[:3]))
-            if not np.all(np.isfinite(x)):
-                stable, reason = False, f"non-finite state at t = {t:.2f} s"
-            elif tilt > MAX_TILT_STABLE:
-                stable, reason = False, f"tilt {math.degrees(tilt):.0f} deg at t = {t:.2f} s (diverged)"
-            elif err > MAX_ERROR_STABLE:
-                stable, reason = False, f"position error {err:.0f} m at t = {t:.2f} s (diverged)"
-            nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
-            jumps[k] = k > 0 and bool(np.any(np.abs(U[k] - U[k - 1]) > half_range))
-            n_jumps += int(jumps[k]) - (int(jumps[k - nwin]) if k >= nwin else 0)
-            if stable and n_jumps > MAX_CHATTER_JUMPS:
-                stable, reason = False, (
-                    f"limit cycle: {n_jumps} actuator commands jumped by over half their range in the "
-                    f"{CHATTER_WINDOW_S:g} s before t = {t:.2f} s (saturated oscillation)")
-            if not stable or k == n_ctrl:
+            side.advance()
+            side.command(encode_controls(out.u, out.armed), out.armed)
+            if not side.record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
+                               core_estimate(core), bool(out.saturated.any())):
                 break
-            try:
-                for j in range(sub):
-                    x = self.plant.step(x, u_applied, t + j * dt, dt, bufs[j % 2])
-                x = x.copy()
-            except PlantError as exc:
-                stable, reason = False, str(exc)
-                break
-            # the command computed at t_k acts from t_{k+1}, through the HIL channel encoding
-            decode_controls(encode_controls(out.u, out.armed), out.armed, idle_coll, u_next)
-            u_applied, u_next = u_next, u_applied
-        n = k + 1
-        return FlightLog(t=T[:n], state=X[:n], ref=REF[:n], u=U[:n], saturated=SAT[:n], wind=W[:n],
-                         est=EST[:n], stable=stable, reason=reason, wall_time_s=time.perf_counter() - wall0)
+        return side.finish()

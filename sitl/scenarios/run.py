@@ -1,8 +1,10 @@
-"""Run a scenario: plant + controller in process, metrics in the thesis's terms, plots."""
+"""Run a scenario: plant + flight core in process (or through the two processes, ``shell="lockstep"``),
+metrics in the thesis's terms (and the estimate's, with ``feedback="ekf"``), plots."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -10,16 +12,19 @@ import numpy as np
 from autopilot.control.base import make_controller
 from autopilot.control.gains import override_gains
 from autopilot.control.tuning_defaults import default_gains
-from autopilot.core import FlightCore, TrajectoryGuidance
+from autopilot.core import FEEDBACKS, TrajectoryGuidance
+from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
 
 from .. import params as P
 from ..analysis.trim import trim_hover
 from ..plant import Plant, quat_to_euler, tilt_angle
 from ..runner import InProcessRunner
+from ..sensors import SensorParams, SensorSuite, split_overrides
 from . import AXES, NAMES, Scenario, build
 
 SETTLE_BAND = 0.02  # 2 % of the move
+SHELLS = ("inprocess", "lockstep")
 
 
 class ScenarioError(ValueError):
@@ -96,21 +101,35 @@ def metrics(log, sc: Scenario, env: P.EnvironmentParams) -> dict:
     }
 
 
-def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingenuity", seed: int = 0,
-                 sets: list[str] | None = None, plot_dir: str | None = None, gains=None,
-                 gain_sets: list[str] | None = None, log_path: str | None = None) -> dict:
+@dataclass
+class FlightSetup:
+    """Everything the plant side needs to fly a scenario (both shells build it with ``scenario_setup``)."""
+
+    name: str
+    vehicle: str
+    v: P.VehicleParams
+    e: P.EnvironmentParams
+    sensor_params: SensorParams
+    sc: Scenario
+    x0: np.ndarray
+    u0: np.ndarray | None      # command held during the first period (trim for a hover start, else idle)
+    on_ground: bool
+    rest: float                # NED z of the CoM resting on the ground
+    values: dict               # the parameter overrides applied (scenario defaults + --set)
+
+
+def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None = None) -> FlightSetup:
     if name not in NAMES:
         raise ScenarioError(f"unknown scenario {name!r}: choose one of {', '.join(NAMES)}")
     v0, e0 = P.preset(vehicle)
     values = dict(build(name, 0.0).env_defaults)  # the scenario's environment, unless --set says otherwise
     values.update(P.parse_sets(sets))
-    v, e = P.with_overrides(v0, e0, values)
+    plant_values, sensor_values = split_overrides(values)
+    v, e = P.with_overrides(v0, e0, plant_values)
+    sp = SensorParams().with_overrides(sensor_values)
     plant = Plant(v, e)
     rest = plant.resting_state()[2]
     sc = build(name, rest)  # references start from (and land at) the resting height of the plant flown
-    model = HoverModel.load(vehicle)
-    base = default_gains(controller, vehicle) if gains is None else gains
-    ctrl = make_controller(controller, model, override_gains(base, gain_sets))
     if sc.start == "hover":
         tr = trim_hover(v, e)
         x0 = plant.hover_state(sc.start_altitude, tr)
@@ -118,10 +137,89 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
     else:
         x0 = plant.resting_state()
         u0 = None   # idle
-    core = FlightCore(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at))
-    runner = InProcessRunner(v, e, core, seed=seed, u0=u0)
-    log = runner.run(x0, sc.duration, on_ground=sc.start == "ground")
-    landed = {"latched": sc.land_at is not None and core.landed}
+    return FlightSetup(name, vehicle, v, e, sp, sc, x0, u0, sc.start == "ground", float(rest), values)
+
+
+def innovation_rejects(estimator) -> dict:
+    return {k: int(v) for k, v in estimator.status.innovation_rejects().items()}
+
+
+def est_metrics(log) -> dict:
+    """The estimate (``log.est``: position, velocity NED, quaternion) against the truth (``log.state``)."""
+    x = log.state
+    est = log.est
+    ok = np.all(np.isfinite(est), axis=1)
+    if not ok.any():
+        return {}
+    x, est = x[ok], est[ok]
+    q = x[:, 3:7]
+    w, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    # body velocity -> NED with the true attitude
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (qy**2 + qz**2)
+    R[:, 0, 1] = 2 * (qx * qy - w * qz)
+    R[:, 0, 2] = 2 * (qx * qz + w * qy)
+    R[:, 1, 0] = 2 * (qx * qy + w * qz)
+    R[:, 1, 1] = 1 - 2 * (qx**2 + qz**2)
+    R[:, 1, 2] = 2 * (qy * qz - w * qx)
+    R[:, 2, 0] = 2 * (qx * qz - w * qy)
+    R[:, 2, 1] = 2 * (qy * qz + w * qx)
+    R[:, 2, 2] = 1 - 2 * (qx**2 + qy**2)
+    v_ned = np.einsum("nij,nj->ni", R, x[:, 7:10])
+    dp = est[:, 0:3] - x[:, 0:3]
+    dv = est[:, 3:6] - v_ned
+    qe = est[:, 6:10]
+    dot = np.abs(np.sum(qe * q, axis=1)) / (np.linalg.norm(qe, axis=1) * np.linalg.norm(q, axis=1))
+    att = 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+    path = float(np.sum(np.linalg.norm(np.diff(x[:, 0:2], axis=0), axis=1)))
+    drift = float(np.linalg.norm(dp[-1, 0:2]))
+    return {
+        "est_pos_err_max_m": float(np.max(np.linalg.norm(dp, axis=1))),
+        "est_pos_drift_pct": (100.0 * drift / path) if path > 1e-6 else None,
+        "est_vel_rms_mps": float(np.sqrt(np.mean(np.sum(dv**2, axis=1)))),
+        "est_att_rms_deg": float(np.degrees(np.sqrt(np.mean(att**2)))),
+        "est_height_rms_m": float(np.sqrt(np.mean(dp[:, 2] ** 2))),
+        "est_final_horizontal_err_m": drift,
+        "path_length_m": path,
+    }
+
+
+def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingenuity", seed: int = 0,
+                 sets: list[str] | None = None, plot_dir: str | None = None, gains=None,
+                 gain_sets: list[str] | None = None, log_path: str | None = None, feedback: str = "truth",
+                 shell: str = "inprocess", tlog_dir: str | None = None) -> dict:
+    """Fly a scenario.  ``feedback`` truth|ekf (ekf: the sensors and the navigation filter in the loop);
+    ``shell`` inprocess|lockstep (lockstep: through the sitl and autopilot processes over the HIL link at
+    --speedup 0, same flight bit for bit; ``tlog_dir`` keeps its logs)."""
+    if feedback not in FEEDBACKS:
+        raise ScenarioError(f"unknown feedback {feedback!r}: choose one of {', '.join(FEEDBACKS)}")
+    if shell not in SHELLS:
+        raise ScenarioError(f"unknown shell {shell!r}: choose one of {', '.join(SHELLS)}")
+    fs = scenario_setup(name, vehicle, sets)
+    v, e, sc, rest, values = fs.v, fs.e, fs.sc, fs.rest, fs.values
+    model = HoverModel.load(vehicle)
+    base = default_gains(controller, vehicle) if gains is None else gains
+    ctrl = make_controller(controller, model, override_gains(base, gain_sets))
+    extra: dict = {}
+    if shell == "lockstep":
+        if gains is not None:
+            raise ScenarioError("the lockstep shell takes gain overrides as --gain LOOP.FIELD=VALUE only")
+        from ..launch import fly_lockstep
+
+        log, core_landed, extra = fly_lockstep(fs, controller, seed, feedback, sets or [], gain_sets or [],
+                                               tlog_dir)
+    else:
+        sensors = SensorSuite(fs.sensor_params, seed, v) if feedback == "ekf" else None
+        core = build_core(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at), feedback)
+        estimator = core.estimator
+        runner = InProcessRunner(v, e, core, seed=seed, u0=fs.u0, sensors=sensors)
+        log = runner.run(fs.x0, sc.duration, on_ground=fs.on_ground)
+        core_landed = core.landed
+        if estimator is not None:
+            extra["innovation_rejects"] = innovation_rejects(estimator)
+    # landed: flew, then came to rest on the ground (a vehicle that never took off did not land)
+    left_ground = bool(log.state[:, 2].min() < rest - 0.1)
+    landed = {"latched": sc.land_at is not None and core_landed and left_ground}
     out = {
         "scenario": name,
         "controller": controller,
@@ -134,15 +232,20 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         "wall_time_s": float(log.wall_time_s),
         "landed": landed["latched"] if sc.land_at is not None else None,
         "overrides": values,
+        "feedback": feedback,
+        "shell": shell,
     }
+    if feedback == "ekf":
+        out.update(est_metrics(log))
+    out.update(extra)
     warn = []
     if out["saturation_fraction"] > 0.2:
         warn.append(f"actuators at a limit in {100 * out['saturation_fraction']:.0f} % of the control steps: "
                     "the vehicle lacks control authority here")
-    if sc.land_at is not None and not landed["latched"] and log.stable:
-        warn.append("the vehicle did not land by the end of the scenario")
-    if out["max_error_m"] > 2.0 and sc.start == "ground" and log.state[:, 2].min() > rest - 0.1:
+    if sc.start == "ground" and not left_ground:
         warn.append("the vehicle never left the ground")
+    elif sc.land_at is not None and not landed["latched"] and log.stable:
+        warn.append("the vehicle did not land by the end of the scenario")
     out["warnings"] = warn
     if plot_dir:
         from .plots import plot_run

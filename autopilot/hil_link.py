@@ -1,0 +1,212 @@
+"""The autopilot's side of the lockstep HIL link (PX4 simulator API): a TCP client of the simulator.
+
+``HilLink(port=4560 + instance).connect()`` retries until the simulator accepts (bounded), then each control
+period ``recv_tick()`` returns the samples of one tick (completed by HIL_SENSOR id 0, whose ``time_usec`` is
+the autopilot's only clock) and ``send_command()`` answers it with HIL_ACTUATOR_CONTROLS.  The message set and
+its meaning are in ``autopilot.mavlink_hil``.  Every wait is bounded in wall time (``link_timeout_s``): a silent,
+closed or restarted simulator raises ``LinkLost`` with the reason, never a hang.  Malformed, truncated, stale
+or out-of-order messages are counted (``stats``) and dropped.
+
+No flight logic here: the loop that steps the core is ``autopilot.__main__``.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from typing import NamedTuple
+
+from . import mavlink_hil as M
+from .inputs import Sample, TruthSample
+
+
+class LinkError(RuntimeError):
+    """The link could not be set up (nothing accepted the connection in time)."""
+
+
+class LinkLost(RuntimeError):
+    """The peer went silent, closed or restarted."""
+
+
+class Tick(NamedTuple):
+    t_us: int
+    samples: list          # IMU first, then the others in the order they arrived
+    truth: TruthSample | None
+
+
+def initial_condition(truth: TruthSample) -> tuple[tuple[float, float, float], float]:
+    """The flight software's initial position (NED m) and heading (rad) from the first truth sample (the
+    surveyed launch pad).  Both shells initialise the core with it."""
+    w, x, y, z = truth.quaternion
+    return truth.position, math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def build_core(model, controller, guidance, feedback: str = "truth", ekf_params=None):
+    """The flight core as both shells assemble it: ``feedback="ekf"`` adds the navigation filter (tuned by
+    ``ekf_params``, default ``EkfParams()``) on the model's gravity."""
+    from .core import FlightCore
+
+    estimator = None
+    if feedback == "ekf":
+        from .estimation import EkfParams, NavFilter
+
+        estimator = NavFilter(EkfParams() if ekf_params is None else ekf_params, model.gravity)
+    return FlightCore(model, controller, guidance, feedback=feedback, estimator=estimator)
+
+
+def _configure(sock: socket.socket) -> None:
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+class HilLink:
+    def __init__(self, host: str = "127.0.0.1", port: int = 4560, sysid: int = 1, compid: int = 1,
+                 connect_timeout_s: float = 20.0, link_timeout_s: float = 5.0, estimate_every: int = 10):
+        self.host, self.port = host, port
+        self.connect_timeout_s, self.link_timeout_s = connect_timeout_s, link_timeout_s
+        self.writer = M.Writer(sysid, compid)
+        self.parser = M.Parser()
+        self.sock: socket.socket | None = None
+        self.estimate_every = estimate_every
+        self.last_t_us = -1
+        self.n_ticks = 0
+        self.peer_ended = False
+        self.counts = {"out_of_order": 0, "incomplete_imu": 0, "other_imu_id": 0, "unexpected_msg": 0,
+                       "decode_error": 0}
+        self._pending: list = []
+        self._truth: TruthSample | None = None
+        self._frames: list = []
+
+    @property
+    def stats(self) -> dict:
+        return {**self.parser.stats, **self.counts, "ticks": self.n_ticks}
+
+    # ---- connection
+    def connect(self) -> None:
+        deadline = time.monotonic() + self.connect_timeout_s
+        last = None
+        while True:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                s.settimeout(1.0)
+                s.connect((self.host, self.port))
+                break
+            except OSError as exc:
+                s.close()
+                last = exc
+                if time.monotonic() >= deadline:
+                    raise LinkError(f"no simulator accepted a connection on tcp:{self.host}:{self.port} "
+                                    f"within {self.connect_timeout_s:g} s ({last})") from None
+                time.sleep(0.05)
+        _configure(s)
+        s.settimeout(self.link_timeout_s)
+        self.sock = s
+        self.writer.buf.clear()
+        M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_ACTIVE)
+        self._send(self.writer.take())
+
+    def close(self, announce: bool = True) -> None:
+        if self.sock is None:
+            return
+        if announce:
+            try:
+                M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_POWEROFF)
+                self.sock.sendall(self.writer.take())
+            except OSError:
+                pass
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
+        self.sock = None
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(data)
+        except OSError as exc:
+            raise LinkLost(f"simulator link lost while sending ({exc})") from None
+
+    # ---- per tick
+    def recv_tick(self) -> Tick:
+        """Block (at most ``link_timeout_s`` of wall time without a byte) until a tick is complete."""
+        while True:
+            frames = self._frames
+            while frames:
+                fr = frames.pop(0)
+                tick = self._handle(fr)
+                if tick is not None:
+                    return tick
+            if self.peer_ended:
+                raise LinkLost("the simulator ended the run")
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                raise LinkLost(f"simulator silent for {self.link_timeout_s:g} s (link lost)") from None
+            except OSError as exc:
+                raise LinkLost(f"simulator link lost ({exc})") from None
+            if not data:
+                extra = f", {self.parser.pending()} bytes of a truncated message dropped" if self.parser.pending() else ""
+                raise LinkLost(f"simulator closed the link without ending the run{extra}")
+            self._frames = self.parser.feed(data)
+
+    def _handle(self, fr: M.Frame) -> Tick | None:
+        mid = fr.msgid
+        try:
+            if mid == M.HIL_SENSOR.msgid:
+                fields, sid, t_us, imu = M.decode_hil_sensor(fr.payload)
+                if sid != 0:
+                    self.counts["other_imu_id"] += 1
+                    return None
+                if fields & M.HIL_SENSOR_IMU != M.HIL_SENSOR_IMU:
+                    self.counts["incomplete_imu"] += 1
+                    self._pending.clear()
+                    return None
+                if t_us <= self.last_t_us:
+                    self.counts["out_of_order"] += 1
+                    self._pending.clear()
+                    return None
+                self.last_t_us = t_us
+                self.n_ticks += 1
+                samples = [imu]
+                samples.extend(self._pending)
+                self._pending = []
+                truth, self._truth = self._truth, None
+                return Tick(t_us, samples, truth)
+            if mid == M.ODOMETRY.msgid:
+                self._truth = M.decode_odometry(fr.payload)
+            elif mid == M.DISTANCE_SENSOR.msgid:
+                # time_boot_ms has only ms: the sample is stamped with the tick it arrives with (its own time)
+                ms = M.DISTANCE_SENSOR.struct.unpack(fr.payload)[0]
+                self._pending.append(M.decode_distance_sensor(fr.payload, ms * 1000))
+            elif mid == M.HIL_OPTICAL_FLOW.msgid:
+                self._pending.append(M.decode_optical_flow(fr.payload))
+            elif mid == M.DEBUG_VECT.msgid:
+                name, tilt = M.decode_debug_vect(fr.payload)
+                if name == M.INCL_NAME:
+                    self._pending.append(tilt)
+                else:
+                    self.counts["unexpected_msg"] += 1
+            elif mid == M.HEARTBEAT.msgid:
+                if M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
+                    self.peer_ended = True
+            elif mid == M.HIL_STATE_QUATERNION.msgid:
+                pass            # quantised truth for standard consumers; ODOMETRY is the exact one
+            else:
+                self.counts["unexpected_msg"] += 1
+        except Exception:      # a frame that passed the CRC but does not decode: count, drop, go on
+            self.counts["decode_error"] += 1
+        return None
+
+    def send_command(self, t_us: int, controls, armed: bool, setpoint=None, estimate=None) -> None:
+        """Answer tick ``t_us``: the setpoint flown (POSITION_TARGET_LOCAL_NED), every ``estimate_every``-th
+        tick the estimate (``(position, velocity, quaternion, rates)``), then HIL_ACTUATOR_CONTROLS."""
+        w = self.writer
+        M.add_position_target(w, t_us, setpoint)
+        if estimate is not None and self.n_ticks % self.estimate_every == 1:
+            M.add_estimate(w, t_us, *estimate)
+        M.add_actuator_controls(w, t_us, controls, armed)
+        self._send(w.take())
+
+
+__all__ = ["HilLink", "LinkError", "LinkLost", "Sample", "Tick", "build_core", "initial_condition"]
