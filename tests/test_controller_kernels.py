@@ -184,3 +184,19 @@ def test_info_is_built_on_request_only():
     assert set(info) == {"v_ref", "a_c", "thrust", "w_d", "q_e", "demand", "achieved"}
     info["w_d"][0] = 1e9   # a copy: the controller's record is unchanged
     assert ctrl.last_info()["w_d"][0] != 1e9
+
+
+def test_bench_prints_the_speedup_last():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "bench" / "controller.py"), "--steps", "300", "--repeat", "1"],
+                         capture_output=True, text=True, timeout=300, cwd=root)
+    assert out.returncode == 0, out.stderr
+    last = out.stdout.strip().splitlines()[-1].split()
+    assert last[0] == "controller_speedup" and float(last[1]) > 3.0
+    bad = subprocess.run([sys.executable, str(root / "bench" / "controller.py"), "--steps", "0"],
+                         capture_output=True, text=True, timeout=300, cwd=root)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

@@ -353,3 +353,39 @@ def test_determinism_and_checkpoint_restore():
     assert pid.i_term == 0.4
     pid.gains = g.with_(i_max=0.25)  # new limits clamp the integrator, bumpless otherwise
     assert pid.i_term == 0.25
+
+
+# ---------------------------------------------------------------- limits imposed downstream
+
+
+def test_hold_integrator_restores_and_clamps():
+    g = PIDGains(kp=1.0, ki=10.0, kd=0.0, tau_d=0.0, i_min=-0.5, i_max=0.5)
+    pid = PID(g)
+    pid.step(1.0, DT)
+    pid.step(1.0, DT)
+    before = pid.i_term
+    assert before == pytest.approx(10.0 * DT)
+    pid.step(1.0, DT)
+    assert pid.i_term > before
+    pid.hold_integrator(before)       # the allocation saturated: undo this step's integration
+    assert pid.i_term == before
+    pid.hold_integrator(3.0)
+    assert pid.i_term == 0.5          # clamped to the integrator limits
+    pid.hold_integrator(-3.0)
+    assert pid.i_term == -0.5
+
+
+def test_limit_output_drives_back_calculation():
+    """A downstream limit that delivered only part of the output bleeds the integrator by
+    (1 - exp(-kaw dt)) * (achieved - unsaturated) at the next step; without it nothing changes."""
+    g = PIDGains(kp=0.0, ki=1.0, kd=0.0, tau_d=0.0, kaw=50.0)
+    a, b = PID(g), PID(g)
+    for pid in (a, b):
+        pid.step(0.0, DT)
+        pid.reset(integrator=1.0)
+        pid.step(0.0, DT)                 # output 1.0, unsaturated by the block itself
+    a.limit_output(0.4)                   # e.g. the tilt limit delivered 0.4 of it
+    a.step(0.0, DT)
+    b.step(0.0, DT)
+    assert b.i_term == 1.0
+    assert a.i_term == pytest.approx(1.0 + (-math.expm1(-50.0 * DT)) * (0.4 - 1.0), rel=1e-12)
