@@ -1,0 +1,35 @@
+"""Aiding sources of the navigation filter, one module each.
+
+Every module has a nominal measurement function ``predict(xn, ...)`` (what the sensor should read for the
+nominal state ``xn``, layout in ``autopilot.estimation.kernels``) and ``model(xn, ...)`` returning a
+``Measurement``: innovation ``z - h(xn)``, Jacobian ``H = dh/d(dx)`` with respect to the 15-element error
+state (attitude error on the manifold, ``q_true = q (x) Exp(dtheta)``) and noise covariance ``R``; or None
+when the geometry makes the sample unusable (too much tilt, no ground intersection).  Tests check every H
+against finite differences of ``predict`` through ``kernels.boxplus``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Measurement(NamedTuple):
+    innovation: np.ndarray      # (m,) z - h(x)
+    H: np.ndarray               # (m, 15)
+    R: np.ndarray               # (m, m)
+
+
+def rotation(xn: np.ndarray) -> np.ndarray:
+    """Body FRD -> NED rotation matrix of the nominal quaternion xn[6:10] (w, x, y, z)."""
+    w, x, y, z = xn[6], xn[7], xn[8], xn[9]
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ])
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

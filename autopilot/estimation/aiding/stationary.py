@@ -1,0 +1,34 @@
+"""Zero-velocity and zero-rate aiding while the flight software says the vehicle is on the ground.
+
+At rest the velocity is zero and the gyro reads its bias: z = (0, 0, 0, mean gyro over the interval),
+h(x) = (v, b_g).  This is what makes all three gyro-bias components (yaw included) observable before
+takeoff; in flight the yaw-rate bias is unobservable and heading drifts with what is left of it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import Measurement
+
+NE = 15
+
+
+class StationaryConfig(NamedTuple):
+    vel_noise: float        # m/s
+    rate_noise: float       # rad/s
+
+
+def predict(xn: np.ndarray) -> np.ndarray:
+    return np.concatenate((xn[3:6], xn[10:13]))
+
+
+def model(xn: np.ndarray, mean_gyro: np.ndarray, cfg: StationaryConfig) -> Measurement:
+    H = np.zeros((6, NE))
+    H[0:3, 3:6] = np.eye(3)
+    H[3:6, 9:12] = np.eye(3)
+    y = np.concatenate((-xn[3:6], mean_gyro - xn[10:13]))
+    R = np.diag([cfg.vel_noise ** 2] * 3 + [cfg.rate_noise ** 2] * 3)
+    return Measurement(y, H, R)

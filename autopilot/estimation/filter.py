@@ -1,0 +1,537 @@
+"""``NavFilter``: the error-state EKF with delayed fusion and a 500 Hz output predictor.
+
+Timing (after PX4 EKF2):
+
+- every ``ImuSample`` (500 Hz) is stored in a 1 s ring, accumulated into a delta angle / delta velocity
+  (body frame at the start of the interval, rotation-compensated) and advances the output predictor;
+- every ``pred_dt`` (10 ms) the accumulated deltas go into a FIFO; the filter proper runs on them
+  ``delay_horizon`` behind the newest IMU sample: predict (nominal state in numba; covariance
+  ``F P F^T + Q`` with filterpy), then fuse every buffered measurement whose time falls within half a
+  prediction interval of the filter time.  A measurement is thus fused with the state at its own time
+  (within +-5 ms): the rangefinder at its stamp, the camera at the middle of its claimed capture interval,
+  the inclinometer at its stamp, ground aiding on each interval;
+- after every filter step the output predictor is restarted from the new filter state and replayed through
+  the stored IMU samples up to now (a rewind-replay, exact, not EKF2's complementary tracking: ~60 strapdown
+  steps in numba every 10 ms).  The output therefore jumps by the filter's correction at 100 Hz (mm and
+  mm/s in steady flight) and never lags.
+
+Samples that arrive too late for the horizon (older than the filter state) are counted as invalid.
+
+Update algebra: filterpy's ``ExtendedKalmanFilter`` holds the 15x15 covariance and runs ``predict`` and
+``update`` (Joseph form) on the error state, which is zero before each update; the update's error estimate
+is injected into the nominal state multiplicatively (``kernels.inject``) and the covariance reset.  Gating
+(per-axis sigma test) is computed first from the same ``H P H^T + R``.  Measured on this machine: filterpy
+update 25-35 us, predict 8 us; numba IMU step ~1 us.  That is inside the 40 us/IMU-sample budget
+(``bench/ekf.py``), so filterpy keeps the algebra.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from typing import NamedTuple
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
+from . import kernels as K
+from .aiding import Measurement, flow, leveling, stationary, tilt
+from .aiding import range as rng
+from .health import EstimatorStatus, ImuStatus, SourceCounters
+from .params import EkfParams
+from .timecheck import CameraTimeCheck
+
+GROUND_Z = 0.0      # flat ground: the NED origin is home on the ground
+
+
+class NavOutput(NamedTuple):
+    """High-rate state at the newest IMU sample, centre of mass: position NED (m), velocity NED (m/s),
+    quaternion (w, x, y, z) body FRD -> NED, body rates FRD (rad/s, gyro minus estimated bias)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    rates: np.ndarray
+
+
+class EstimatorError(RuntimeError):
+    pass
+
+
+def _h_const(_x: np.ndarray, H: np.ndarray) -> np.ndarray:
+    return H
+
+
+def _hx_zero(_x: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    return z0
+
+
+_ZEROS = {m: np.zeros(m) for m in range(1, 10)}
+_RANGE, _FLOW, _TILT = 0, 1, 2
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """(w, x, y, z) body FRD -> NED from ZYX Euler angles (rad)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+class NavFilter:
+    """Navigation filter.  Call ``reset`` once, then ``handle`` every sample in arrival order."""
+
+    def __init__(self, params: EkfParams, gravity: float, time_checks: bool = True) -> None:
+        if not (math.isfinite(gravity) and gravity > 0.0):
+            raise EstimatorError(f"gravity must be a positive number of m/s^2, got {gravity!r}")
+        self.p = params
+        self.gravity = float(gravity)
+        self._time_checks = bool(time_checks)
+        p = params
+        r_imu = np.array([p.imu_pos_x, p.imu_pos_y, p.imu_pos_z])
+        self._r_imu = r_imu
+        self._kc = np.array([gravity, p.imu_dt, p.pred_dt, *r_imu])
+        self._noise = np.array([p.gyr_noise, p.acc_noise, p.gyr_bias_rw, p.acc_bias_rw])
+        self._rng_cfg = rng.RangeConfig(np.array([p.rng_pos_x, p.rng_pos_y, p.rng_pos_z]) - r_imu,
+                                        p.rng_noise, p.rng_max_tilt, GROUND_Z)
+        self._flow_cfg = flow.FlowConfig(np.array([p.cam_pos_x, p.cam_pos_y, p.cam_pos_z]) - r_imu,
+                                         p.flow_noise, p.flow_qual_ref, GROUND_Z)
+        self._tilt_cfg = tilt.TiltConfig(p.tilt_noise)
+        self._lvl_cfg = leveling.LevelConfig(self.gravity, p.lvl_acc_noise)
+        self._st_cfg = stationary.StationaryConfig(p.zvel_noise, p.zrate_noise)
+        self._horizon_us = p.delay_horizon * 1e6
+        self._half_pred_us = 0.5 * p.pred_dt * 1e6
+        self._reset_done = False
+        self._on_ground = True
+        self._camera = True
+
+    # ------------------------------------------------------------------ setup
+    def reset(self, t_us: int, position_ned=(0.0, 0.0, 0.0), yaw: float = 0.0,
+              quaternion=None) -> None:
+        """Start (or restart) at ``t_us`` with the centre of mass at ``position_ned`` (m) at rest and
+        heading ``yaw`` (rad, from north toward east).  Roll and pitch come from leveling on the first
+        ``align_time`` of IMU data (inclinometer if a valid sample arrived, else the mean accelerometer);
+        the mean gyro over that time is the initial gyro bias.  ``quaternion`` (w, x, y, z) skips the
+        alignment and starts from that attitude (extension for in-flight starts; biases zero)."""
+        pos = np.asarray(position_ned, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise EstimatorError(f"position_ned must be 3 finite numbers, got {position_ned!r}")
+        if not math.isfinite(yaw):
+            raise EstimatorError(f"yaw must be finite, got {yaw!r}")
+        self._t0 = int(t_us)
+        self._pos0 = pos
+        self._yaw0 = float(yaw)
+        self._xn = np.zeros(K.NX)
+        self._xn[6] = 1.0
+        self._raw = np.zeros((K.NRAW, 8))
+        self._rmeta = np.zeros(2, dtype=np.int64)
+        self._acc = np.zeros(10)
+        self._acc[2] = 1.0
+        self._dbuf = np.zeros((K.ND, 8))
+        self._dmeta = np.zeros(3, dtype=np.int64)
+        self._out = np.zeros(K.NOUT)
+        self._F = np.eye(K.NE)
+        self._Q = np.zeros((K.NE, K.NE))
+        self._ekf = ExtendedKalmanFilter(K.NE, 1)
+        self._ekf.x = np.zeros(K.NE)
+        self._heap: list = []
+        self._seq = 0
+        self._ground_log: list[tuple[int, bool]] = [(self._t0, self._on_ground)]
+        self._t_now = self._t0
+        self._t_filter = self._t0
+        self._t_aligned = self._t0
+        self._src = {name: SourceCounters() for name in ("range", "flow", "tilt", "ground")}
+        self._imu_n = self._imu_irregular = self._imu_dropped = 0
+        self._tc = CameraTimeCheck(self.p, self._time_checks)
+        self._align_n = 0
+        self._align_sum = np.zeros(6)
+        self._align_tilt: tuple[float, float] | None = None
+        self._tmp3 = np.zeros(3)
+        self._gnd_acc = np.zeros(8)         # ground aiding: t_end, sum dt, sum dang, sum dvel
+        self._reset_done = True
+        self._aligned = False
+        if quaternion is None:
+            self._set_initial(quat_from_euler(0.0, 0.0, self._yaw0), np.zeros(3))
+        else:
+            q = np.asarray(quaternion, dtype=float)
+            n = float(np.linalg.norm(q)) if q.shape == (4,) else math.nan
+            if not (math.isfinite(n) and n > 1e-6):
+                raise EstimatorError(f"quaternion must be 4 finite numbers (w, x, y, z), got {quaternion!r}")
+            self._set_initial(q / n, np.zeros(3))
+            self._aligned = True
+
+    def _set_initial(self, q: np.ndarray, bg: np.ndarray) -> None:
+        p = self.p
+        xn = self._xn
+        xn[6:10] = q
+        R = leveling.rotation(xn)
+        xn[0:3] = self._pos0 + R @ self._r_imu
+        xn[3:6] = 0.0
+        xn[10:13] = bg
+        xn[13:16] = 0.0
+        sd = np.array([p.pos_init_sd] * 3 + [p.vel_init_sd] * 3 + [p.tilt_init_sd] * 2 + [p.yaw_init_sd]
+                      + [p.gyr_bias_init_sd] * 3 + [p.acc_bias_init_sd] * 3)
+        self._ekf.P = np.diag(sd * sd)
+        self._out[0:10] = xn[0:10]
+        K.replay_output(self._raw, self._rmeta, self._out, xn, self._kc, float(self._t_now))
+
+    @property
+    def time_checks(self) -> bool:
+        """Camera capture-time checks on (default) or off (the filter trusts every stamp)."""
+        return self._time_checks
+
+    @time_checks.setter
+    def time_checks(self, on: bool) -> None:
+        self._time_checks = bool(on)
+        if self._reset_done:
+            self._tc.enabled = self._time_checks
+
+    def set_on_ground(self, on_ground: bool) -> None:
+        """The flight software's belief that the vehicle rests on the ground (from now): enables
+        inclinometer leveling, accelerometer leveling and zero-velocity / zero-rate aiding."""
+        on_ground = bool(on_ground)
+        if on_ground != self._on_ground:
+            self._on_ground = on_ground
+            if self._reset_done:
+                self._ground_log.append((self._t_now, on_ground))
+
+    def set_camera_enabled(self, enabled: bool) -> None:
+        """Camera samples are used only while enabled (Ingenuity ignored them in the final descent)."""
+        self._camera = bool(enabled)
+
+    # ------------------------------------------------------------------ input
+    def handle(self, sample) -> None:
+        """Take one sample (ImuSample, RangeSample, FlowSample, TiltSample) in arrival order."""
+        if not self._reset_done:
+            raise EstimatorError("NavFilter.reset() must be called before handle()")
+        t = type(sample)
+        if t is ImuSample:
+            self._on_imu(sample)
+        elif t is RangeSample:
+            self._on_range(sample)
+        elif t is FlowSample:
+            self._on_flow(sample)
+        elif t is TiltSample:
+            self._on_tilt(sample)
+        else:
+            raise TypeError(f"NavFilter.handle: not a sensor sample: {type(sample).__name__}")
+
+    def _on_imu(self, s: ImuSample) -> None:
+        g, a = s.gyro, s.accel
+        self._imu_n += 1
+        if not self._aligned:
+            self._align_step(s)
+            return
+        flags = K.imu_step(self._raw, self._rmeta, self._acc, self._dbuf, self._dmeta, self._out, self._xn,
+                           self._kc, float(s.t_us), g[0], g[1], g[2], a[0], a[1], a[2])
+        if flags & K.IMU_DROPPED:
+            self._imu_dropped += 1
+            return
+        self._t_now = s.t_us
+        if flags & K.IMU_DT_IRREGULAR:
+            self._imu_irregular += 1
+        if flags & K.IMU_DELTA_DONE:
+            self._run_filter()
+
+    def _align_step(self, s: ImuSample) -> None:
+        if s.t_us <= self._t_now and self._align_n > 0:
+            self._imu_dropped += 1
+            return
+        self._t_now = s.t_us
+        self._align_sum[0:3] += s.gyro
+        self._align_sum[3:6] += s.accel
+        self._align_n += 1
+        self._out[10:13] = np.asarray(s.gyro) - self._align_sum[0:3] / self._align_n
+        if self._align_n * self.p.imu_dt < self.p.align_time:
+            return
+        m = self._align_sum / self._align_n
+        if self._align_tilt is not None:
+            roll, pitch = self._align_tilt
+        else:
+            f = m[3:6]
+            roll = math.atan2(-f[1], -f[2])
+            pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+        self._set_initial(quat_from_euler(roll, pitch, self._yaw0), m[0:3])
+        self._aligned = True
+        self._t_filter = self._t_aligned = s.t_us
+        # the first stored IMU sample starts after the alignment instant
+        self._out[10:13] = np.asarray(s.gyro) - m[0:3]
+
+    def _push(self, t_fuse: float, kind: int, payload) -> None:
+        self._seq += 1
+        heapq.heappush(self._heap, (t_fuse, self._seq, kind, payload))
+
+    def _on_range(self, s: RangeSample) -> None:
+        src = self._src["range"]
+        src.samples += 1
+        d = s.distance_m
+        if not self._aligned or not math.isfinite(d) or d < s.min_m or d > s.max_m:
+            src.invalid += 1
+            return
+        if s.t_us < self._t_filter - self._half_pred_us:
+            src.invalid += 1                     # too late for the fusion horizon
+            return
+        self._push(float(s.t_us), _RANGE, s)
+
+    def _on_flow(self, s: FlowSample) -> None:
+        src = self._src["flow"]
+        src.samples += 1
+        if not self._aligned or not self._camera:
+            src.invalid += 1
+            return
+        if not self._tc.on_arrival(s.t_us, self._t_now):
+            return
+        if s.quality < self.p.flow_min_qual or s.integration_us <= 0 or not (
+                math.isfinite(s.flow_x) and math.isfinite(s.flow_y)):
+            src.invalid += 1
+            return
+        t_mid = s.t_us - 0.5 * s.integration_us
+        if t_mid < self._t_filter - self._half_pred_us:
+            src.invalid += 1                     # too late for the fusion horizon
+            return
+        self._push(t_mid, _FLOW, s)
+
+    def _on_tilt(self, s: TiltSample) -> None:
+        src = self._src["tilt"]
+        src.samples += 1
+        if not s.valid or not (math.isfinite(s.roll) and math.isfinite(s.pitch)):
+            src.invalid += 1
+            return
+        if not self._aligned:
+            self._align_tilt = (s.roll, s.pitch)
+            return
+        if s.t_us < self._t_filter - self._half_pred_us:
+            src.invalid += 1
+            return
+        self._push(float(s.t_us), _TILT, s)
+
+    # ------------------------------------------------------------------ filter
+    def _ground_at(self, t_us: float) -> bool:
+        log = self._ground_log
+        flag = log[0][1]
+        for tt, f in log:
+            if tt <= t_us:
+                flag = f
+            else:
+                break
+        if len(log) > 8 and log[1][0] < t_us - 2e6:
+            del log[0]
+        return flag
+
+    def _run_filter(self) -> None:
+        dm = self._dmeta
+        dbuf = self._dbuf
+        t_lim = self._t_now - self._horizon_us
+        stepped = False
+        ekf = self._ekf
+        while dm[2] > 0 and dbuf[dm[1], 0] <= t_lim:
+            d = dbuf[dm[1]].copy()
+            dm[1] = (dm[1] + 1) % dbuf.shape[0]
+            dm[2] -= 1
+            K.predict(self._xn, d, self._kc, self._noise, self._F, self._Q)
+            ekf.F = self._F
+            ekf.Q = self._Q
+            ekf.predict()
+            self._t_filter = int(d[0])
+            if self._ground_at(d[0]):
+                g = self._gnd_acc
+                g[0] = d[0]
+                g[1:8] += d[1:8]
+                if g[1] >= self.p.gnd_period - self._half_pred_us * 1e-6:
+                    self._fuse_ground(g)
+                    g[:] = 0.0
+            else:
+                self._gnd_acc[:] = 0.0
+            heap = self._heap
+            t_due = d[0] + self._half_pred_us
+            while heap and heap[0][0] <= t_due:
+                t_m, _, kind, s = heapq.heappop(heap)
+                if kind == _RANGE:
+                    self._fuse_range(s)
+                elif kind == _FLOW:
+                    self._fuse_flow(s, t_m)
+                else:
+                    self._fuse_tilt(s)
+            stepped = True
+        if stepped:
+            K.replay_output(self._raw, self._rmeta, self._out, self._xn, self._kc, float(self._t_filter))
+
+    def _gate(self, m: Measurement, gate: float) -> tuple[float, np.ndarray]:
+        S = m.H @ self._ekf.P @ m.H.T + m.R
+        ratio = float(np.max(np.abs(m.innovation) / np.sqrt(np.diag(S)))) / gate
+        return ratio, S
+
+    def _update(self, m: Measurement) -> None:
+        ekf = self._ekf
+        ekf.x = np.zeros(K.NE)
+        ekf.update(m.innovation, _h_const, _hx_zero, R=m.R, args=(m.H,), hx_args=(_ZEROS[len(m.innovation)],))
+        K.inject(self._xn, ekf.x, ekf.P)
+        ekf.x = np.zeros(K.NE)
+
+    def _fuse(self, src: SourceCounters, m: Measurement | None, gate: float, t_us: float) -> bool:
+        if m is None:
+            src.invalid += 1
+            return False
+        ratio, _ = self._gate(m, gate)
+        if not ratio <= 1.0:
+            src.reject(ratio)
+            return False
+        self._update(m)
+        src.accept(int(t_us), ratio)
+        return True
+
+    def _fuse_ground(self, d: np.ndarray) -> None:
+        src = self._src["ground"]
+        src.samples += 1
+        dt = d[1]
+        ml = leveling.model(self._xn, d[5:8] / dt, self._lvl_cfg)
+        ms = stationary.model(self._xn, d[2:5] / dt, self._st_cfg)
+        H = np.vstack((ml.H, ms.H))
+        R = np.zeros((9, 9))
+        R[0:3, 0:3] = ml.R
+        R[3:9, 3:9] = ms.R
+        self._fuse(src, Measurement(np.concatenate((ml.innovation, ms.innovation)), H, R), self.p.gnd_gate, d[0])
+
+    def _fuse_range(self, s: RangeSample) -> None:
+        src = self._src["range"]
+        m = rng.model(self._xn, s.distance_m, self._rng_cfg)
+        if self._fuse(src, m, self.p.rng_gate, s.t_us):
+            return
+        if m is not None and src.consecutive >= self.p.rng_reset_n and not self._ground_at(s.t_us):
+            # the height has drifted away from a consistent rangefinder: reset it to the measurement
+            R = leveling.rotation(self._xn)
+            self._xn[2] = GROUND_Z - s.distance_m * R[2, 2] - R[2] @ self._rng_cfg.offset
+            P = self._ekf.P
+            P[2, :] = 0.0
+            P[:, 2] = 0.0
+            P[2, 2] = self.p.rng_noise ** 2
+            src.resets += 1
+            src.consecutive = 0
+
+    def _fuse_tilt(self, s: TiltSample) -> None:
+        src = self._src["tilt"]
+        if not self._ground_at(s.t_us):
+            src.invalid += 1
+            return
+        self._fuse(src, tilt.model(self._xn, s.roll, s.pitch, self._tilt_cfg), self.p.tilt_gate, s.t_us)
+
+    def _fuse_flow(self, s: FlowSample, t_mid: float) -> None:
+        src = self._src["flow"]
+        p = self.p
+        if self._ground_at(t_mid):
+            src.invalid += 1                  # on the ground zero-velocity aiding replaces the camera
+            return
+        xn = self._xn
+        T = s.integration_us * 1e-6
+        t1 = float(s.t_us)
+        t0 = t1 - s.integration_us
+        th = np.zeros(3)
+        if K.gyro_integral(self._raw, self._rmeta, t0, t1, th) < 0.95 * T:
+            src.invalid += 1
+            return
+        omega = np.array(K.mean_gyro_at(self._raw, self._rmeta, t_mid))
+        geo = flow.FlowGeometry(th, omega, T)
+        dist = flow.distance(xn, self._flow_cfg)
+        if not (p.flow_min_hgt <= dist <= p.flow_max_hgt):
+            src.invalid += 1
+            return
+        bg = xn[10:13]
+        comp = np.array([s.flow_x - (th[0] - bg[0] * T), s.flow_y - (th[1] - bg[1] * T)]) / T
+        if float(np.max(np.abs(comp))) > p.flow_max_rate:
+            src.invalid += 1
+            return
+        m = flow.model(xn, s.flow_x, s.flow_y, s.quality, geo, self._flow_cfg)
+        if m is None:
+            src.invalid += 1
+            return
+        ratio, S = self._gate(m, p.flow_gate)
+        if self._tc.enabled:
+            if not self._tc.on_fusion(self._consistency(s, m, S, th, t0, t1), s.t_us):
+                return
+        if not ratio <= 1.0:
+            src.reject(ratio)
+            return
+        self._update(m)
+        src.accept(int(t_mid), ratio)
+
+    def _consistency(self, s: FlowSample, m: Measurement, S: np.ndarray, th0: np.ndarray, t0: float,
+                     t1: float) -> np.ndarray:
+        """Normalised residuals (3 x 5) for the capture interval shifted by -1, 0, +1 frame: flow (2)
+        and pipeline gyro vs IMU (3, zero weight when the pipeline gives none)."""
+        P = self.p.frame_period * 1e6
+        sf = np.sqrt(np.diag(S))
+        gyro = np.array([s.gyro_x, s.gyro_y, s.gyro_z])
+        use_g = bool(np.all(np.isfinite(gyro)) and np.any(gyro != 0.0))
+        out = np.zeros((3, 5))
+        th = self._tmp3
+        for row, sh in enumerate((-P, 0.0, P)):
+            if sh == 0.0:
+                th[:] = th0
+            else:
+                K.gyro_integral(self._raw, self._rmeta, t0 + sh, t1 + sh, th)
+            out[row, 0:2] = (m.innovation + th0[0:2] - th[0:2]) / sf
+            if use_g:
+                out[row, 2:5] = (gyro - th) / self.p.tchk_gyr_sd
+        return out
+
+    # ------------------------------------------------------------------ output
+    def output(self) -> NavOutput:
+        """High-rate state at the newest IMU sample (centre of mass)."""
+        o = self._out.copy()
+        return NavOutput(o[13:16], o[16:19], o[6:10], o[10:13])
+
+    @property
+    def filter_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(nominal state (16), covariance (15x15)) at the fusion horizon, copies."""
+        return self._xn.copy(), self._ekf.P.copy()
+
+    @property
+    def status(self) -> EstimatorStatus:
+        if not self._reset_done:
+            raise EstimatorError("NavFilter.reset() must be called before status")
+        p = self.p
+        t = self._t_filter
+        since = self._t_aligned
+        P = self._ekf.P
+        diag = np.diag(P).copy()
+        on_ground = self._ground_at(t)
+        reasons: list[str] = []
+        src = self._src
+        # flow is needed in the air, camera on, above its minimum height
+        height = -(self._xn[2] - GROUND_Z)
+        rng_req = not on_ground
+        flow_req = (not on_ground) and self._camera and height >= p.flow_min_hgt + 0.2
+        gnd_req = on_ground
+        rng_ok = src["range"].healthy(t, since, p.rng_timeout, p.rej_max)
+        flow_ok = src["flow"].healthy(t, since, p.flow_timeout, p.rej_max) and not self._tc.fault
+        gnd_ok = src["ground"].healthy(t, since, p.gnd_timeout, p.rej_max)
+        tilt_ok = src["tilt"].healthy(t, since, 1.0, p.rej_max)
+        if not self._aligned:
+            reasons.append("aligning")
+        if not (np.all(np.isfinite(self._xn)) and np.all(np.isfinite(diag)) and np.all(diag >= 0.0)):
+            reasons.append("numerical")
+        if rng_req and not rng_ok:
+            reasons.append("range")
+        if flow_req and not flow_ok:
+            reasons.append("flow")
+        if gnd_req and not gnd_ok:
+            reasons.append("ground")
+        if self._tc.fault:
+            reasons.append("camera_time")
+        sd = np.sqrt(np.maximum(diag, 0.0))
+        if float(np.linalg.norm(sd[3:6])) > p.vel_sd_max:
+            reasons.append("velocity_sd")
+        if sd[2] > p.hgt_sd_max:
+            reasons.append("height_sd")
+        if float(np.hypot(sd[6], sd[7])) > p.tilt_sd_max:
+            reasons.append("tilt_sd")
+        return EstimatorStatus(
+            t_us=int(self._t_now), aligned=self._aligned, on_ground=self._on_ground,
+            camera_enabled=self._camera, healthy=not reasons, reasons=tuple(reasons),
+            range=src["range"].snapshot(rng_ok, rng_req), flow=src["flow"].snapshot(flow_ok, flow_req),
+            tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req),
+            time_checks=self._tc.snapshot(),
+            imu=ImuStatus(self._imu_n, self._imu_irregular, self._imu_dropped),
+            cov_diag=diag, filter_t_us=int(t))

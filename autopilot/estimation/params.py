@@ -1,0 +1,180 @@
+"""Navigation-filter parameters as data (``EkfParams``).
+
+Every field carries units, range, default, source and a short ``mav_name``: served as a MAVLink parameter
+it is ``"EKF_" + mav_name`` (at most 16 characters, the MAVLink PARAM_VALUE id length).  SI units, angles
+in radians, noise densities per root hertz.  Sources: ``../shared/reference/ingenuity-data.md`` ("data"),
+PX4 EKF2 defaults ("EKF2"), or "tuning" for filter design choices (process noise is set above the sensor
+figures to cover what the filter does not model: scale factor, vibration, float32 rounding).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+MAV_PREFIX = "EKF_"
+MAV_NAME_MAX = 16
+
+
+class EkfParamError(ValueError):
+    """An unknown filter parameter name or a value outside its range."""
+
+
+def _p(default: float, units: str, lo: float, hi: float, source: str, mav: str) -> Any:
+    return field(default=default,
+                 metadata={"units": units, "min": lo, "max": hi, "source": source, "mav_name": mav})
+
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Error-state EKF tuning, timing, gates and health limits (see module docstring for naming)."""
+
+    # --- timing
+    imu_dt: float = _p(0.002, "s", 1e-4, 0.05, "data: IMU logged at 500 Hz", "IMU_DT")
+    pred_dt: float = _p(0.01, "s", 0.002, 0.05, "EKF2: filter prediction at 100 Hz on accumulated deltas",
+                        "PRED_DT")
+    delay_horizon: float = _p(0.12, "s", 0.0, 0.4,
+                              "tuning: delayed-fusion horizon; covers camera latency (>= 1 frame) + half a "
+                              "frame (EKF2 EKF2_OF_DELAY / buffer length)", "DELAY_HOR")
+    align_time: float = _p(0.2, "s", 0.01, 5.0, "tuning: accel/gyro averaging time for initial leveling",
+                           "ALIGN_T")
+    # --- IMU process noise
+    gyr_noise: float = _p(3.0e-4, "rad/s/rtHz", 1e-6, 0.1,
+                          "data 0.007 deg/s/rtHz (1.22e-4) x2.5 for scale factor and vibration", "GYR_NOISE")
+    acc_noise: float = _p(4.0e-3, "m/s^2/rtHz", 1e-6, 1.0,
+                          "data 180 ug/rtHz (1.77e-3) x2.3 for scale factor and vibration", "ACC_NOISE")
+    gyr_bias_rw: float = _p(2.0e-5, "rad/s^2/rtHz", 0.0, 0.01, "tuning (BMI-160 class bias instability)",
+                            "GYR_B_RW")
+    acc_bias_rw: float = _p(3.0e-4, "m/s^3/rtHz", 0.0, 0.1, "tuning (BMI-160 class bias instability)",
+                            "ACC_B_RW")
+    # --- initial uncertainty (1 sigma)
+    pos_init_sd: float = _p(0.02, "m", 1e-4, 100.0, "tuning: position given at reset", "POS_I_SD")
+    vel_init_sd: float = _p(0.05, "m/s", 1e-4, 10.0, "tuning: at rest on the ground", "VEL_I_SD")
+    tilt_init_sd: float = _p(3.0 * _DEG, "rad", 1e-4, 1.0, "tuning: accel leveling with an unknown accel bias",
+                             "TILT_I_SD")
+    yaw_init_sd: float = _p(1.0 * _DEG, "rad", 1e-4, 3.2, "tuning: heading given at reset (no magnetometer)",
+                            "YAW_I_SD")
+    gyr_bias_init_sd: float = _p(0.01, "rad/s", 1e-5, 1.0,
+                                 "tuning: after removing the mean gyro during alignment", "GB_I_SD")
+    acc_bias_init_sd: float = _p(0.3, "m/s^2", 1e-4, 5.0, "data: zero-g offset up to 40 mg (0.39 m/s^2)",
+                                 "AB_I_SD")
+    # --- mounting (body FRD, from the centre of mass; the filter navigates the IMU point)
+    imu_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_X")
+    imu_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_Y")
+    imu_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_Z")
+    rng_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_X")
+    rng_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_Y")
+    rng_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_Z")
+    cam_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_X")
+    cam_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_Y")
+    cam_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_Z")
+    # --- rangefinder
+    rng_noise: float = _p(0.03, "m", 1e-4, 2.0, "data: LIDAR-Lite v3 +-2.5 cm, plus flat-ground error",
+                          "RNG_NOISE")
+    rng_gate: float = _p(5.0, "sigma", 1.0, 100.0, "EKF2 EKF2_RNG_GATE", "RNG_GATE")
+    rng_max_tilt: float = _p(45.0 * _DEG, "rad", 0.0, 1.5, "tuning: flat-ground model valid", "RNG_MAX_TILT")
+    rng_timeout: float = _p(1.0, "s", 0.05, 60.0, "tuning: no accepted range for this long -> unhealthy",
+                            "RNG_TOUT")
+    rng_reset_n: float = _p(25.0, "count", 1.0, 1e4,
+                            "tuning: this many consecutive rejects in the air reset the height to the range",
+                            "RNG_RESET_N")
+    # --- optical flow (navigation camera)
+    flow_noise: float = _p(8.0e-3, "rad/s", 1e-5, 1.0, "data: ~6.5 mrad/s flow-rate noise at 30 Hz, inflated",
+                           "FLOW_NOISE")
+    flow_gate: float = _p(4.0, "sigma", 1.0, 100.0, "EKF2 EKF2_OF_GATE (3), widened", "FLOW_GATE")
+    flow_min_qual: float = _p(1.0, "0-255", 0.0, 255.0, "EKF2 EKF2_OF_QMIN", "FLOW_QMIN")
+    flow_qual_ref: float = _p(255.0, "0-255", 1.0, 255.0,
+                              "tuning: noise scales as sqrt(ref/quality) below this quality (1/sqrt(N) features)",
+                              "FLOW_QREF")
+    flow_min_hgt: float = _p(0.4, "m", 0.0, 10.0, "tuning: camera too close to the ground below this",
+                             "FLOW_HMIN")
+    flow_max_hgt: float = _p(40.0, "m", 0.1, 1000.0, "data: rangefinder limit (height must be known)",
+                             "FLOW_HMAX")
+    flow_max_rate: float = _p(2.5, "rad/s", 0.1, 20.0, "PX4 SENS_FLOW_MAXR: max compensated flow rate",
+                              "FLOW_MAXR")
+    flow_timeout: float = _p(0.5, "s", 0.05, 60.0, "tuning: no accepted flow for this long -> unhealthy",
+                             "FLOW_TOUT")
+    frame_period: float = _p(1.0 / 30.0, "s", 1e-3, 1.0, "data: 30 frames/s in flight", "FRAME_T")
+    # --- camera time checks (Flight 6)
+    tchk_period_tol: float = _p(0.25, "frames", 0.01, 0.5,
+                                "tuning: stamp interval must be a whole number of frames within this", "TC_PER_TOL")
+    tchk_lat_tol: float = _p(0.4, "frames", 0.05, 5.0,
+                             "tuning: arrival latency may differ from its reference by this", "TC_LAT_TOL")
+    tchk_lat_n: float = _p(3.0, "count", 1.0, 100.0,
+                           "tuning: consecutive latency steps that latch a time fault", "TC_LAT_N")
+    tchk_window: float = _p(15.0, "count", 2.0, 300.0,
+                            "tuning: flow samples in the IMU-consistency window (0.5 s)", "TC_WIN")
+    tchk_llr: float = _p(40.0, "-", 1.0, 1e4,
+                         "tuning: log-likelihood ratio (x2) of a one-frame shift that latches a time fault "
+                         "(false-alarm tail ~sqrt(40) = 6.3 sigma)", "TC_LLR")
+    tchk_gyr_sd: float = _p(5.0e-4, "rad", 1e-6, 0.1,
+                            "tuning: pipeline gyro integral vs IMU integral per frame (offset removed)", "TC_GYR_SD")
+    tchk_max_reject: float = _p(3.0, "count", 1.0, 1000.0,
+                                "tuning: this many sequence failures within tchk_window latch a time fault",
+                                "TC_SEQ_N")
+    # --- inclinometer (ground only)
+    tilt_noise: float = _p(0.1 * _DEG, "rad", 1e-5, 0.5, "estimate: two-axis inclinometer", "TILT_NOISE")
+    tilt_gate: float = _p(5.0, "sigma", 1.0, 100.0, "tuning", "TILT_GATE")
+    # --- ground aiding (accel leveling, zero velocity, zero rate; only while told on ground)
+    lvl_acc_noise: float = _p(0.05, "m/s^2", 1e-4, 5.0,
+                              "tuning: mean accel over gnd_period, vibration with rotors spinning", "LVL_NOISE")
+    zvel_noise: float = _p(0.02, "m/s", 1e-4, 5.0, "tuning: feet on regolith", "ZVEL_NOISE")
+    zrate_noise: float = _p(3.0e-3, "rad/s", 1e-5, 1.0, "tuning: mean gyro over gnd_period on the ground",
+                            "ZRATE_NOISE")
+    gnd_period: float = _p(0.1, "s", 0.01, 1.0,
+                           "tuning: ground aiding fused on means over this interval (EKF2 fuses zero "
+                           "velocity at a few Hz)", "GND_PERIOD")
+    gnd_gate: float = _p(5.0, "sigma", 1.0, 100.0, "tuning", "GND_GATE")
+    gnd_timeout: float = _p(1.0, "s", 0.05, 60.0, "tuning: on the ground with no accepted ground aiding",
+                            "GND_TOUT")
+    # --- health
+    rej_max: float = _p(10.0, "count", 1.0, 1e4,
+                        "tuning: consecutive innovation rejects that make a source unhealthy", "REJ_MAX")
+    vel_sd_max: float = _p(0.3, "m/s", 0.001, 100.0, "tuning: velocity 1-sigma above this -> unhealthy",
+                           "VEL_SD_MAX")
+    hgt_sd_max: float = _p(0.3, "m", 0.001, 100.0, "tuning: height 1-sigma above this -> unhealthy", "HGT_SD_MAX")
+    tilt_sd_max: float = _p(3.0 * _DEG, "rad", 1e-4, 1.0, "tuning: roll/pitch 1-sigma above this -> unhealthy",
+                            "TILT_SD_MAX")
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            lo, hi = f.metadata["min"], f.metadata["max"]
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise EkfParamError(f"EKF parameter {f.name} = {v!r} {f.metadata['units']} is outside "
+                                    f"[{lo:g}, {hi:g}]")
+        if self.pred_dt < self.imu_dt:
+            raise EkfParamError(f"EKF parameter pred_dt ({self.pred_dt:g} s) must not be below imu_dt "
+                                f"({self.imu_dt:g} s)")
+
+    def replace(self, **values: float) -> EkfParams:
+        """A copy with fields replaced by name (checked)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        for name in values:
+            if name not in names:
+                raise EkfParamError(f"unknown EKF parameter {name!r}")
+        return dataclasses.replace(self, **values)
+
+
+def describe(params: EkfParams | None = None) -> dict[str, dict]:
+    """Every field as {name: {value, units, min, max, source, mav_name}} (mav_name with the EKF_ prefix)."""
+    params = params or EkfParams()
+    out: dict[str, dict] = {}
+    for f in dataclasses.fields(params):
+        md = f.metadata
+        out[f.name] = {"value": getattr(params, f.name), "units": md["units"], "min": md["min"],
+                       "max": md["max"], "source": md["source"], "mav_name": MAV_PREFIX + md["mav_name"]}
+    return out
+
+
+def by_mav_name(name: str) -> str:
+    """Field name for a MAVLink parameter id (``EKF_RNG_NOISE`` -> ``rng_noise``)."""
+    for f in dataclasses.fields(EkfParams):
+        if MAV_PREFIX + f.metadata["mav_name"] == name:
+            return f.name
+    raise EkfParamError(f"unknown EKF MAVLink parameter {name!r}")
