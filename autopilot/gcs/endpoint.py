@@ -1,0 +1,388 @@
+"""The vehicle's MAVLink ground-station endpoint: one object serviced once per control step.
+
+``GcsEndpoint(nav, params, out="udp:127.0.0.1:14550")`` opens a non-blocking UDP socket on 127.0.0.1 (see
+:mod:`autopilot.gcs.mavio` for the addressing, which is ArduPilot/PX4 SITL's), and ``service(t_us)``, called
+by the autopilot process every control step with the SIMULATION time, does what is due:
+
+1. receives and handles every waiting datagram (each parsed on its own): commands, mode changes, guided
+   setpoints, the mission and parameter protocols, GCS heartbeats;
+2. sends the telemetry streams due at this simulation time (:mod:`autopilot.gcs.telemetry`);
+3. publishes the navigator's events (STATUSTEXT, MISSION_CURRENT, MISSION_ITEM_REACHED, HOME_POSITION)
+   every ``events_period_us`` of simulation time (10 ms);
+4. paces the parameter list and runs the mission protocol's network timeouts.
+
+When nothing is waiting or due it costs a failed ``recvfrom`` and a few comparisons (~5 µs, see
+``tests/test_gcs_endpoint.py``).
+
+GCS link loss is judged on the WALL clock (``wall_clock``, default ``time.monotonic``; inject a fake one in
+tests): ground stations send their heartbeats at 1 Hz of wall time whatever the simulation speed, so at
+``--speedup 0`` (faster than real time) a simulation-time timeout would fire between two perfectly regular
+heartbeats; at ``--speedup 1`` both clocks agree.  The link is up from the first HEARTBEAT of type
+MAV_TYPE_GCS and lost after GCS_TIMEOUT s (5) of wall time without one; each change is reported once with
+``nav.gcs_link(lost)`` (``lost`` True when lost, False when (re)gained) and a STATUSTEXT.  A client that
+never sends a GCS heartbeat (a bare pymavlink script) never brings the link up, so it can never be "lost".
+
+Incoming messages must be addressed to us: ``target_system`` 0 or ours, ``target_component`` 0 or ours;
+others (another vehicle's commands) are ignored without an ACK.  Every COMMAND_LONG / COMMAND_INT for us
+gets exactly one COMMAND_ACK (a reason as STATUSTEXT when not accepted); a retry (``confirmation`` > 0) of
+a command answered in the last 3 s is re-acknowledged with the same result instead of being run again.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+from ..geodesy import JEZERO_HOME, Home
+from ..params import ParamSpec, ParamStore
+from ..vehicle_api import MissionItem, Mode, Result, VehicleCommands
+from . import telemetry as tm
+from .commands import (
+    ACCEPTED,
+    FAILED,
+    GLOBAL_AMSL_FRAMES,
+    GLOBAL_REL_FRAMES,
+    CommandHandler,
+    decode_set_mode_message,
+    from_command_int,
+    from_command_long,
+)
+from .mavio import UdpLink, mavlink
+from .missionproto import MissionProtocol
+from .paramproto import ParamProtocol
+from .settings import HEARTBEAT_HZ, STREAM_GROUPS, TAKEOFF_FALLBACK_M, TAKEOFF_PARAM, GcsParams
+
+log = logging.getLogger(__name__)
+
+M = mavlink
+RETRY_WINDOW_S = 3.0
+REFUSAL_REPEAT_S = 1.0          # the same refusal of a streamed setpoint is announced at most once a second
+STATUSTEXT_LEN = 50
+_MISSION_MSGS = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                           "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+                           "MISSION_ACK"))
+_PARAM_MSGS = frozenset(("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"))
+_SETTINGS_FIELDS = {f: GcsParams.__dataclass_fields__[f] for f in GcsParams.__dataclass_fields__}
+
+
+class GcsEndpoint:
+    def __init__(self, nav: VehicleCommands, params: ParamStore, out: str = "udp:127.0.0.1:14550",
+                 sysid: int | None = None, compid: int = 1, home: Home | None = None,
+                 wall_clock: Callable[[], float] = time.monotonic, mission_timeout_s: float = 1.5,
+                 mission_retries: int = 5, events_period_us: int = 10_000):
+        self.nav = nav
+        self.params = params
+        self.wall_clock = wall_clock
+        self.sysid = int(sysid if sysid is not None else self._setting("sysid"))
+        self.compid = int(compid)
+        self.home = home if home is not None else Home(*JEZERO_HOME)
+        self.link = UdpLink(out, self.sysid, self.compid, wall_clock)
+        self.mav = self.link.mav
+        self.t_us = 0
+        self.events_period_us = int(events_period_us)
+        self._next_events = 0
+        self._status_t = -1
+        self._status: Any = None
+
+        defaults = {"HEARTBEAT": HEARTBEAT_HZ}
+        for fname, names in STREAM_GROUPS.items():
+            for n in names:
+                defaults[n] = float(self._setting(fname))
+        self.schedule = tm.Schedule(defaults)
+        self.ctx = tm.TelemetryContext(self.mav, self.home, self._capabilities(), 0x4D415253_00000000 | self.sysid)
+        self.commands = CommandHandler(nav, lambda: self.home, self, self._takeoff_alt)
+        self.missions = MissionProtocol(nav, self.mav, self.link.send, self.announce, self._send_mission_current,
+                                        wall_clock, mission_timeout_s, mission_retries,
+                                        current_seq=lambda: int(self._vehicle_status().mission_seq))
+        self.paramproto = ParamProtocol(params, self.mav, self.link.send, self.announce,
+                                        pace=lambda: int(self._setting("param_pace")))
+        params.on_change(self._param_changed)
+
+        self._recent: dict[tuple[int, int, int], tuple[float, Result]] = {}
+        self._refusals: dict[str, float] = {}
+        self._gcs_seen: float | None = None
+        self._link_lost: bool | None = None        # None: never up
+        self.ignored = 0                           # messages not for us / not handled
+
+    # ---- settings ------------------------------------------------------------------------------------
+    def _setting(self, fname: str) -> float:
+        f = _SETTINGS_FIELDS[fname]
+        name = f.metadata["mav_name"]
+        return self.params.get(name) if name in self.params else f.default
+
+    def _takeoff_alt(self) -> float:
+        return self.params.get(TAKEOFF_PARAM) if TAKEOFF_PARAM in self.params else TAKEOFF_FALLBACK_M
+
+    def _param_changed(self, spec: ParamSpec, value: float) -> None:
+        if spec.component != "gcs":
+            return
+        for fname, names in STREAM_GROUPS.items():
+            if _SETTINGS_FIELDS[fname].metadata["mav_name"] == spec.name:
+                for n in names:
+                    self.schedule.set_default(n, value)
+
+    def _capabilities(self) -> int:
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+        lat, lon = int(self.home.lat_deg * 1e7), int(self.home.lon_deg * 1e7)
+        probes = (
+            (M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+             MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, param1=50.0,
+                         x=lat, y=lon, mission_type=M.MAV_MISSION_TYPE_FENCE)),
+            (M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+             MissionItem(0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, x=lat, y=lon, z=5.0,
+                         mission_type=M.MAV_MISSION_TYPE_RALLY)),
+        )
+        for bit, item in probes:
+            try:
+                if self.nav.validate_item(item).code == 0:
+                    caps |= bit
+            except Exception:           # a navigator that cannot even judge the item does not store it
+                log.exception("navigator validate_item failed on a %s probe", mavlink.enums[
+                    "MAV_MISSION_TYPE"][item.mission_type].name)
+        return caps
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """(host, port) the endpoint sends from and receives on."""
+        return self.link.local_address
+
+    # ---- the per-step entry --------------------------------------------------------------------------
+    def service(self, t_us: int) -> None:
+        """Do what is due at simulation time ``t_us`` (µs); never blocks."""
+        self.t_us = t_us
+        for msg, _sender in self.link.receive():
+            self._dispatch(msg)
+        if t_us >= self.schedule.next_due:
+            self._streams(t_us)
+        if t_us >= self._next_events:
+            self._next_events = t_us + self.events_period_us
+            self._events()
+        if self.paramproto.streaming:
+            self.paramproto.service()
+        if self.missions.busy:
+            self.missions.poll()
+        if self._link_lost is False and self.wall_clock() - self._gcs_seen > self._setting("link_timeout"):
+            self._set_link(lost=True)
+
+    def close(self) -> None:
+        self.link.close()
+
+    # ---- status, streams, events ---------------------------------------------------------------------
+    def _vehicle_status(self) -> Any:
+        if self._status_t != self.t_us or self._status is None:
+            self._status = self.nav.status()
+            self._status_t = self.t_us
+        return self._status
+
+    def _streams(self, t_us: int) -> None:
+        due = self.schedule.pop_due(t_us)
+        st = self._vehicle_status()
+        for name in due:
+            self.link.send(tm.BUILDERS[name](self.ctx, st, t_us))
+        self.link.expire_peers()
+
+    def _send_now(self, name: str) -> None:
+        self.link.send(tm.BUILDERS[name](self.ctx, self._vehicle_status(), self.t_us))
+
+    def _send_mission_current(self) -> None:
+        self._status = None              # the current item may just have changed
+        self._send_now("MISSION_CURRENT")
+
+    def _events(self) -> None:
+        for ev in self.nav.drain_events():
+            if ev.kind == "statustext":
+                self.announce(ev.severity, ev.text)
+            elif ev.kind == "item_reached":
+                self.link.send(self.mav.mission_item_reached_encode(max(0, ev.seq)))
+            elif ev.kind == "mission_current":
+                self._send_mission_current()
+            elif ev.kind == "home":
+                new = self._vehicle_status().extra.get("home") if self._vehicle_status().extra else None
+                if isinstance(new, Home):
+                    self.home = self.ctx.home = new
+                self._send_now("HOME_POSITION")
+            else:
+                log.warning("unknown navigator event %r", ev.kind)
+
+    def announce(self, severity: int, text: str) -> None:
+        """STATUSTEXT, split into 50-character chunks (MAVLink 2 id/chunk_seq) when longer."""
+        data = text.encode("utf-8", "replace")
+        if len(data) <= STATUSTEXT_LEN:
+            self.link.send(self.mav.statustext_encode(severity, data))
+            return
+        self._text_id = (getattr(self, "_text_id", 0) % 65535) + 1
+        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+        for k, chunk in enumerate(chunks):
+            self.link.send(self.mav.statustext_encode(severity, chunk, self._text_id, k))
+
+    # ---- TelemetryPort (used by the command handler) -------------------------------------------------
+    def request(self, msg_id: int, p2: float = math.nan) -> bool:
+        name = tm.MSG_IDS.get(msg_id)
+        if name is None:
+            return False
+        self._send_now(name)
+        return True
+
+    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+        name = tm.MSG_IDS.get(msg_id)
+        if name is None or name in tm.ON_REQUEST_ONLY or interval_us < -1:
+            return False
+        if interval_us == 0:
+            self.schedule.reset_default(name, self.t_us)
+        else:
+            self.schedule.set_interval(name, 0 if interval_us == -1 else int(interval_us), self.t_us)
+        return True
+
+    def interval_us(self, msg_id: int) -> int | None:
+        name = tm.MSG_IDS.get(msg_id)
+        if name is None or name in tm.ON_REQUEST_ONLY:
+            return None
+        us = self.schedule.interval_us.get(name, 0)
+        self.link.send(self.mav.message_interval_encode(msg_id, us if us > 0 else -1))
+        return us
+
+    # ---- receiving -----------------------------------------------------------------------------------
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, self.sysid) and tc in (0, self.compid)
+
+    def _dispatch(self, msg: Any) -> None:
+        name = msg.get_type()
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        if partner == (self.sysid, self.compid):
+            return                       # our own traffic looped back
+        if name == "HEARTBEAT":
+            if msg.type == M.MAV_TYPE_GCS:
+                self._gcs_heartbeat()
+            return
+        if not self._for_us(msg):
+            self.ignored += 1
+            return
+        try:
+            if name == "COMMAND_LONG":
+                self._command(from_command_long(msg), partner)
+            elif name == "COMMAND_INT":
+                self._command(from_command_int(msg), partner)
+            elif name in _MISSION_MSGS:
+                self.missions.handle(name, msg, partner)
+            elif name in _PARAM_MSGS:
+                self.paramproto.handle(name, msg)
+            elif name == "SET_MODE":
+                self._set_mode_message(msg, partner)
+            elif name == "SET_POSITION_TARGET_LOCAL_NED":
+                self._target_local(msg)
+            elif name == "SET_POSITION_TARGET_GLOBAL_INT":
+                self._target_global(msg)
+            else:
+                self.ignored += 1
+        except Exception:
+            # a bug on our or the navigator's side must not take the link down: log it, tell the GCS
+            log.exception("handling %s failed", name)
+            self.announce(M.MAV_SEVERITY_ERROR, f"internal error handling {name}")
+
+    def _gcs_heartbeat(self) -> None:
+        self._gcs_seen = self.wall_clock()
+        if self._link_lost is not False:
+            self._set_link(lost=False)
+
+    def _set_link(self, lost: bool) -> None:
+        first = self._link_lost is None
+        self._link_lost = lost
+        self.nav.gcs_link(lost)
+        if lost:
+            self.announce(M.MAV_SEVERITY_CRITICAL,
+                          f"GCS link lost: no GCS heartbeat for {self._setting('link_timeout'):g} s")
+        elif not first:
+            self.announce(M.MAV_SEVERITY_NOTICE, "GCS link regained")
+
+    def _command(self, cmd: Any, partner: tuple[int, int]) -> None:
+        key = (cmd.command, partner[0], partner[1])
+        now = self.wall_clock()
+        cached = self._recent.get(key)
+        if cmd.confirmation > 0 and cached is not None and now - cached[0] < RETRY_WINDOW_S:
+            result = cached[1]
+        else:
+            try:
+                result = self.commands.execute(cmd)
+            except Exception:
+                log.exception("command %d failed", cmd.command)
+                result = Result(FAILED, f"command {cmd.command} failed (internal error)")
+            if not isinstance(result, Result):
+                result = Result(*result) if isinstance(result, tuple) else Result(FAILED, "bad navigator answer")
+            self._recent[key] = (now, result)
+            if len(self._recent) > 64:
+                self._recent = {k: v for k, v in self._recent.items() if now - v[0] < RETRY_WINDOW_S}
+        self._status = None                  # the command may have changed the state the next stream shows
+        self.link.send(self.mav.command_ack_encode(cmd.command, int(result.code), 0, 0, partner[0], partner[1]))
+        if result.code != ACCEPTED and result.text:
+            self.announce(M.MAV_SEVERITY_WARNING, result.text)
+
+    def _set_mode_message(self, msg: Any, partner: tuple[int, int]) -> None:
+        result = self.commands.apply_mode(decode_set_mode_message(msg.base_mode, msg.custom_mode))
+        self._status = None
+        # like ArduPilot: a COMMAND_ACK whose command is the SET_MODE message id
+        self.link.send(self.mav.command_ack_encode(M.MAVLINK_MSG_ID_SET_MODE, int(result.code), 0, 0, *partner))
+        if result.code != ACCEPTED and result.text:
+            self.announce(M.MAV_SEVERITY_WARNING, result.text)
+
+    # ---- guided setpoints ----------------------------------------------------------------------------
+    def _refuse(self, key: str, text: str) -> None:
+        now = self.wall_clock()
+        if now - self._refusals.get(key, -math.inf) >= REFUSAL_REPEAT_S:
+            self._refusals[key] = now
+            self.announce(M.MAV_SEVERITY_WARNING, text)
+
+    def _guided_target(self, kind: str, pos: tuple | None, vel: tuple | None, yaw: float | None) -> None:
+        if self._vehicle_status().mode != Mode.GUIDED:
+            self._refuse(kind + "mode", f"{kind} ignored: not in GUIDED")
+            return
+        if pos is None and vel is None:
+            self._refuse(kind + "mask", f"{kind} ignored: type_mask ignores position and velocity")
+            return
+        r = self.nav.set_position_target(pos, vel, yaw)
+        self._status = None
+        if r.code != ACCEPTED:
+            self._refuse(kind + "nav", f"{kind} refused: {r.text or r.code}")
+
+    @staticmethod
+    def _mask(m: Any) -> tuple[bool, bool, bool]:
+        t = m.type_mask
+        return (not t & 0b111, not t & 0b111000, not t & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+
+    def _target_local(self, m: Any) -> None:
+        kind = "SET_POSITION_TARGET_LOCAL_NED"
+        use_pos, use_vel, use_yaw = self._mask(m)
+        pos = (m.x, m.y, m.z) if use_pos else None
+        if m.coordinate_frame == M.MAV_FRAME_LOCAL_OFFSET_NED and pos is not None:
+            n, e, d = (float(v) for v in self._vehicle_status().position_ned)
+            pos = (n + m.x, e + m.y, d + m.z)
+        elif m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            self._refuse(kind + "frame", f"{kind}: frame {m.coordinate_frame} not supported (1, 7)")
+            return
+        self._guided_target(kind, pos, (m.vx, m.vy, m.vz) if use_vel else None, m.yaw if use_yaw else None)
+
+    def _target_global(self, m: Any) -> None:
+        kind = "SET_POSITION_TARGET_GLOBAL_INT"
+        use_pos, use_vel, use_yaw = self._mask(m)
+        pos = None
+        if use_pos:
+            if m.coordinate_frame in GLOBAL_AMSL_FRAMES:
+                h = m.alt - self.home.alt_m
+            elif m.coordinate_frame in GLOBAL_REL_FRAMES:
+                h = m.alt
+            else:
+                self._refuse(kind + "frame", f"{kind}: frame {m.coordinate_frame} not supported (0, 3, 5, 6)")
+                return
+            n, e, _ = self.home.to_ned(m.lat_int / 1e7, m.lon_int / 1e7, self.home.alt_m)
+            pos = (n, e, -h)
+        self._guided_target(kind, pos, (m.vx, m.vy, m.vz) if use_vel else None, m.yaw if use_yaw else None)
+
+
+__all__ = ["GcsEndpoint"]

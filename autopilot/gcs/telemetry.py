@@ -1,0 +1,235 @@
+"""Telemetry: MAVLink messages built from the navigator's :class:`VehicleStatus`, and their schedule.
+
+Rates are in SIMULATION time (``t_us`` of ``GcsEndpoint.service``), as ArduPilot SITL does: at ``--speedup 0``
+a 10 Hz stream arrives faster than 10 Hz of wall time.  Defaults (Hz): HEARTBEAT 1; ATTITUDE,
+ATTITUDE_QUATERNION 10; LOCAL_POSITION_NED, GLOBAL_POSITION_INT 10; VFR_HUD, NAV_CONTROLLER_OUTPUT 4;
+SYS_STATUS, EXTENDED_SYS_STATE, EKF_STATUS_REPORT 2; BATTERY_STATUS, MISSION_CURRENT 1; HOME_POSITION 0.2
+(the SR_*_HZ parameters, :mod:`autopilot.gcs.settings`).  Each can be changed alone with
+MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE.  MISSION_ITEM_REACHED and
+STATUSTEXT are events; AUTOPILOT_VERSION is sent on request.
+
+Frames at this boundary: the status is local NED from home (m, m/s), quaternion (w, x, y, z) body FRD ->
+NED; MAVLink wants the same NED/FRD conventions, angles in rad (ATTITUDE) or cdeg/deg where the message says.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from ..geodesy import Home
+from ..vehicle_api import LandedState, Mode, VehicleStatus
+from .mavio import mavlink
+
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255     # 0.1.0 official
+
+
+def quat_to_euler(q: tuple) -> tuple[float, float, float]:
+    """(w, x, y, z) body FRD -> NED  ->  roll, pitch, yaw (rad, ZYX)."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    pitch = math.asin(s)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class TelemetryContext:
+    """What the builders need besides the status: encoder, home, identity, capabilities."""
+
+    def __init__(self, mav: Any, home: Home, capabilities: int, uid: int):
+        self.mav = mav
+        self.home = home
+        self.capabilities = capabilities
+        self.uid = uid
+
+
+def base_mode(status: VehicleStatus) -> int:
+    bm = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if status.armed:
+        bm |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return bm
+
+
+def system_status(status: VehicleStatus) -> int:
+    if status.failsafe:
+        return mavlink.MAV_STATE_CRITICAL
+    return mavlink.MAV_STATE_ACTIVE if status.armed else mavlink.MAV_STATE_STANDBY
+
+
+def heartbeat(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    return c.mav.heartbeat_encode(mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_AUTOPILOT_GENERIC, base_mode(s),
+                                  int(s.mode), system_status(s))
+
+
+def sys_status(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    present = s.sensors_present | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    enabled = s.sensors_enabled | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    health = s.sensors_health | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if s.prearm_ok else 0)
+    return c.mav.sys_status_encode(present, enabled, health, 0, _u16(s.battery_voltage_v * 1000.0),
+                                   _i16(s.battery_current_a * 100.0), _pct(s.battery_remaining_pct),
+                                   0, 0, 0, 0, 0, 0)
+
+
+def attitude(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    r, p, y = quat_to_euler(s.attitude_q)
+    return c.mav.attitude_encode(_ms(t_us), r, p, y, *map(float, s.rates_frd))
+
+
+def attitude_quaternion(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    w, x, y, z = map(float, s.attitude_q)
+    return c.mav.attitude_quaternion_encode(_ms(t_us), w, x, y, z, *map(float, s.rates_frd), [0.0] * 4)
+
+
+def local_position_ned(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    return c.mav.local_position_ned_encode(_ms(t_us), *map(float, s.position_ned), *map(float, s.velocity_ned))
+
+
+def global_position_int(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    n, e, d = map(float, s.position_ned)
+    lat, lon, alt = c.home.to_geodetic(n, e, d)
+    vn, ve, vd = map(float, s.velocity_ned)
+    _, _, yaw = quat_to_euler(s.attitude_q)
+    hdg = int(round(math.degrees(yaw) * 100.0)) % 36000
+    return c.mav.global_position_int_encode(_ms(t_us), _deg7(lat), _deg7(lon), _i32(alt * 1000.0),
+                                            _i32(-d * 1000.0), _i16(vn * 100.0), _i16(ve * 100.0),
+                                            _i16(vd * 100.0), hdg)
+
+
+def home_position(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    h = c.home
+    return c.mav.home_position_encode(_deg7(h.lat_deg), _deg7(h.lon_deg), _i32(h.alt_m * 1000.0),
+                                      0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_us))
+
+
+def extended_sys_state(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    return c.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(LandedState(s.landed_state)))
+
+
+def vfr_hud(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    vn, ve, vd = map(float, s.velocity_ned)
+    gs = math.hypot(vn, ve)
+    _, _, yaw = quat_to_euler(s.attitude_q)
+    alt = c.home.alt_m - float(s.position_ned[2])
+    throttle = int(max(0, min(100, s.extra.get("throttle_pct", 0)))) if s.extra else 0
+    # no air-speed sensor: the ground speed is reported as air speed (still air assumed)
+    return c.mav.vfr_hud_encode(gs, gs, int(round(math.degrees(yaw))) % 360, throttle, alt, -vd)
+
+
+def nav_controller_output(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    bearing = int(round(math.degrees(s.target_bearing_rad))) % 360
+    alt_err = 0.0
+    if s.target_ned is not None:
+        alt_err = float(s.position_ned[2]) - float(s.target_ned[2])     # m, positive = below target
+    r, p, _ = quat_to_euler(s.attitude_q)
+    return c.mav.nav_controller_output_encode(math.degrees(r), math.degrees(p), bearing, bearing,
+                                              _u16(max(0.0, s.wp_distance_m)), alt_err, 0.0, 0.0)
+
+
+def mission_current(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    return c.mav.mission_current_encode(max(0, int(s.mission_seq)), max(0, int(s.mission_count)),
+                                        int(s.mission_state), 1 if s.mode == Mode.AUTO else 0)
+
+
+def ekf_status_report(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    v = [float(x) for x in s.ekf_variances] + [0.0] * 5
+    return c.mav.ekf_status_report_encode(int(s.ekf_flags) & 0xFFFF, v[0], v[1], v[2], v[3], v[4], 0.0)
+
+
+def battery_status(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    cells = [_u16(s.battery_voltage_v * 1000.0)] + [65535] * 9     # total voltage in cell 0 (cells unknown)
+    return c.mav.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LION,
+                                       32767, cells, _i16(s.battery_current_a * 100.0), -1,
+                                       _i32(s.battery_consumed_wh * 36.0), _pct(s.battery_remaining_pct))
+
+
+def autopilot_version(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    return c.mav.autopilot_version_encode(c.capabilities, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+                                          [0] * 8, 0, 0, c.uid)
+
+
+Builder = Callable[[TelemetryContext, VehicleStatus, int], Any]
+
+# message name -> (builder, default rate key or fixed Hz)
+BUILDERS: dict[str, Builder] = {
+    "HEARTBEAT": heartbeat, "SYS_STATUS": sys_status, "ATTITUDE": attitude,
+    "ATTITUDE_QUATERNION": attitude_quaternion, "LOCAL_POSITION_NED": local_position_ned,
+    "GLOBAL_POSITION_INT": global_position_int, "HOME_POSITION": home_position,
+    "EXTENDED_SYS_STATE": extended_sys_state, "VFR_HUD": vfr_hud,
+    "NAV_CONTROLLER_OUTPUT": nav_controller_output, "MISSION_CURRENT": mission_current,
+    "EKF_STATUS_REPORT": ekf_status_report, "BATTERY_STATUS": battery_status,
+    "AUTOPILOT_VERSION": autopilot_version,
+}
+MSG_IDS: dict[int, str] = {getattr(mavlink, "MAVLINK_MSG_ID_" + n): n for n in BUILDERS}
+ON_REQUEST_ONLY = ("AUTOPILOT_VERSION",)
+
+
+class Schedule:
+    """Per-message interval (sim µs, 0 = off) and next due time; :attr:`next_due` is the earliest of all,
+    so the idle check in ``service`` is one comparison."""
+
+    def __init__(self, defaults_hz: dict[str, float]):
+        self.default_us: dict[str, int] = {}
+        self.interval_us: dict[str, int] = {}
+        self.due: dict[str, int] = {}
+        self.next_due = 0
+        for name, hz in defaults_hz.items():
+            self.set_default(name, hz)
+
+    @staticmethod
+    def _us(hz: float) -> int:
+        return int(round(1e6 / hz)) if hz > 0 else 0
+
+    def set_default(self, name: str, hz: float) -> None:
+        """A new default rate (a parameter changed): replaces any per-message interval."""
+        self.default_us[name] = self._us(hz)
+        self.set_interval(name, self.default_us[name])
+
+    def set_interval(self, name: str, interval_us: int, now_us: int | None = None) -> None:
+        self.interval_us[name] = max(0, int(interval_us))
+        if self.interval_us[name]:
+            self.due[name] = 0 if now_us is None else now_us
+        else:
+            self.due.pop(name, None)
+        self._refresh()
+
+    def reset_default(self, name: str, now_us: int | None = None) -> None:
+        self.set_interval(name, self.default_us.get(name, 0), now_us)
+
+    def _refresh(self) -> None:
+        self.next_due = min(self.due.values()) if self.due else 1 << 62
+
+    def pop_due(self, t_us: int) -> list[str]:
+        out = []
+        for name, due in self.due.items():
+            if t_us >= due:
+                out.append(name)
+                nxt = due + self.interval_us[name]
+                self.due[name] = nxt if nxt > t_us else t_us + self.interval_us[name]
+        self._refresh()
+        return out
+
+
+def _ms(t_us: int) -> int:
+    return (int(t_us) // 1000) & 0xFFFFFFFF
+
+
+def _deg7(deg: float) -> int:
+    return _i32(deg * 1e7)
+
+
+def _i32(x: float) -> int:
+    return int(max(-2**31, min(2**31 - 1, round(x)))) if math.isfinite(x) else 0
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x)))) if math.isfinite(x) else 0
+
+
+def _u16(x: float) -> int:
+    return int(max(0, min(65534, round(x)))) if math.isfinite(x) else 65535
+
+
+def _pct(x: float) -> int:
+    return int(max(0, min(100, round(x)))) if math.isfinite(x) else -1
