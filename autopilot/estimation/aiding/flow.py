@@ -21,8 +21,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from . import Measurement, rotation, skew
+from . import Measurement, rotation
 
 NE = 15
 
@@ -58,38 +59,80 @@ def predict(xn: np.ndarray, geo: FlowGeometry, cfg: FlowConfig) -> np.ndarray:
     return np.array([th[0] - geo.T * vc[1] / d, th[1] + geo.T * vc[0] / d])
 
 
-def model(xn: np.ndarray, flow_x: float, flow_y: float, quality: float, geo: FlowGeometry,
-          cfg: FlowConfig) -> Measurement | None:
-    R = rotation(xn)
-    r3 = R[2]
-    r33 = r3[2]
+@njit(cache=True)
+def _kernel(xn, flow_x, flow_y, quality, theta_raw, omega_raw, T, off, noise, qual_ref, ground_z, y, H, R):
+    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
+    Rm = np.empty((3, 3))
+    Rm[0, 0] = 1.0 - 2.0 * (yq * yq + z * z)
+    Rm[0, 1] = 2.0 * (x * yq - w * z)
+    Rm[0, 2] = 2.0 * (x * z + w * yq)
+    Rm[1, 0] = 2.0 * (x * yq + w * z)
+    Rm[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    Rm[1, 2] = 2.0 * (yq * z - w * x)
+    Rm[2, 0] = 2.0 * (x * z - w * yq)
+    Rm[2, 1] = 2.0 * (yq * z + w * x)
+    Rm[2, 2] = 1.0 - 2.0 * (x * x + yq * yq)
+    r31, r32, r33 = Rm[2, 0], Rm[2, 1], Rm[2, 2]
     if r33 <= 0.1:
-        return None
-    bg = xn[10:13]
-    num = cfg.ground_z - xn[2] - r3 @ cfg.offset
+        return False
+    num = ground_z - xn[2] - (r31 * off[0] + r32 * off[1] + r33 * off[2])
     d = num / r33
     if d <= 1e-3:
-        return None
-    vb = R.T @ xn[3:6]
-    vc = vb + np.cross(geo.omega_raw - bg, cfg.offset)
-    T = geo.T
-    th = geo.theta_raw - bg * T
-    h = np.array([th[0] - T * vc[1] / d, th[1] + T * vc[0] / d])
-    # partial derivatives of d and v_c
-    dd_th = (-np.cross(cfg.offset, r3) * r33 - num * np.array([-r3[1], r3[0], 0.0])) / (r33 * r33)
+        return False
+    bgx, bgy, bgz = xn[10], xn[11], xn[12]
+    # body velocity v_b = R^T v and camera velocity v_c = v_b + omega x r
+    vb = np.empty(3)
+    for i in range(3):
+        vb[i] = Rm[0, i] * xn[3] + Rm[1, i] * xn[4] + Rm[2, i] * xn[5]
+    wx, wy, wz = omega_raw[0] - bgx, omega_raw[1] - bgy, omega_raw[2] - bgz
+    vcx = vb[0] + wy * off[2] - wz * off[1]
+    vcy = vb[1] + wz * off[0] - wx * off[2]
+    hx = theta_raw[0] - bgx * T - T * vcy / d
+    hy = theta_raw[1] - bgy * T + T * vcx / d
+    # dd/d(dtheta) = (-(r x r3) r33 - num (e3 x r3)) / r33^2 ; dd/dp_z = -1/r33
+    i2 = 1.0 / (r33 * r33)
+    dd0 = (-(off[1] * r33 - off[2] * r32) * r33 + num * r32) * i2
+    dd1 = (-(off[2] * r31 - off[0] * r33) * r33 - num * r31) * i2
+    dd2 = (-(off[0] * r32 - off[1] * r31) * r33) * i2
     dd_pz = -1.0 / r33
-    dvc_v = R.T
-    dvc_th = skew(vb)
-    dvc_bg = skew(cfg.offset)
-    H = np.zeros((2, NE))
-    for row, (k, sgn) in enumerate(((1, -1.0), (0, 1.0))):
-        # h_row = theta_row + sgn * T * vc[k] / d
+    H[:, :] = 0.0
+    # row 0: h = theta_x - T vc_y / d (k = 1, s = -1); row 1: h = theta_y + T vc_x / d (k = 0, s = +1)
+    for row in range(2):
+        k = 1 - row
+        sgn = -1.0 if row == 0 else 1.0
+        vck = vcy if row == 0 else vcx
         c = sgn * T / d
-        H[row, 3:6] = c * dvc_v[k]
-        H[row, 6:9] = c * dvc_th[k] - sgn * T * vc[k] / (d * d) * dd_th
-        H[row, 2] = -sgn * T * vc[k] / (d * d) * dd_pz
-        H[row, 9:12] = c * dvc_bg[k]
+        e = -sgn * T * vck / (d * d)
+        for j in range(3):
+            H[row, 3 + j] = c * Rm[j, k]                       # d v_b[k] / d v = R^T[k, j]
+        # d v_b / d dtheta = [v_b]x
+        if k == 0:
+            s0, s1, s2 = 0.0, -vb[2], vb[1]
+            b0, b1, b2 = 0.0, -off[2], off[1]                  # [r]x row 0 (d v_c / d b_g)
+        else:
+            s0, s1, s2 = vb[2], 0.0, -vb[0]
+            b0, b1, b2 = off[2], 0.0, -off[0]
+        H[row, 6] = c * s0 + e * dd0
+        H[row, 7] = c * s1 + e * dd1
+        H[row, 8] = c * s2 + e * dd2
+        H[row, 2] = e * dd_pz
+        H[row, 9] = c * b0
+        H[row, 10] = c * b1
+        H[row, 11] = c * b2
         H[row, 9 + row] -= T
-    sd = cfg.noise * T * math.sqrt(max(1.0, cfg.qual_ref / max(quality, 1.0)))
-    y = np.array([flow_x - h[0], flow_y - h[1]])
-    return Measurement(y, H, np.eye(2) * sd * sd)
+    q = max(quality, 1.0)
+    sd = noise * T * math.sqrt(max(1.0, qual_ref / q))
+    y[0] = flow_x - hx
+    y[1] = flow_y - hy
+    R[0, 0] = R[1, 1] = sd * sd
+    R[0, 1] = R[1, 0] = 0.0
+    return True
+
+
+def model(xn: np.ndarray, flow_x: float, flow_y: float, quality: float, geo: FlowGeometry,
+          cfg: FlowConfig) -> Measurement | None:
+    y, H, R = np.empty(2), np.empty((2, NE)), np.empty((2, 2))
+    if not _kernel(xn, flow_x, flow_y, float(quality), geo.theta_raw, geo.omega_raw, geo.T, cfg.offset,
+                   cfg.noise, cfg.qual_ref, cfg.ground_z, y, H, R):
+        return None
+    return Measurement(y, H, R)

@@ -15,6 +15,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from . import Measurement, rotation
 
@@ -37,18 +38,33 @@ def predict(xn: np.ndarray, cfg: RangeConfig) -> float:
     return (cfg.ground_z - xn[2] - R[2] @ cfg.offset) / r33
 
 
-def model(xn: np.ndarray, distance_m: float, cfg: RangeConfig) -> Measurement | None:
-    R = rotation(xn)
-    r3 = R[2]                      # third row: e3^T R
-    r33 = r3[2]
-    if r33 < math.cos(cfg.max_tilt) or r33 <= 1e-6:
-        return None
-    num = cfg.ground_z - xn[2] - r3 @ cfg.offset
+@njit(cache=True)
+def _kernel(xn, distance_m, off, noise, cos_max_tilt, ground_z, y, H, R):
+    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
+    r31 = 2.0 * (x * z - w * yq)
+    r32 = 2.0 * (yq * z + w * x)
+    r33 = 1.0 - 2.0 * (x * x + yq * yq)
+    if r33 < cos_max_tilt or r33 <= 1e-6:
+        return False
+    num = ground_z - xn[2] - (r31 * off[0] + r32 * off[1] + r33 * off[2])
     h = num / r33
-    H = np.zeros((1, NE))
+    H[0, :] = 0.0
     H[0, 2] = -1.0 / r33
-    # d(r3 . r)/d(dtheta) = r x r3 ; d(R33)/d(dtheta) = e3 x r3
-    d_num = -np.cross(cfg.offset, r3)
-    d_r33 = np.array([-r3[1], r3[0], 0.0])     # e3 x r3
-    H[0, 6:9] = (d_num * r33 - num * d_r33) / (r33 * r33)
-    return Measurement(np.array([distance_m - h]), H, np.array([[cfg.noise * cfg.noise]]))
+    # d(r3 . r)/d(dtheta) = r x r3 ; d(R33)/d(dtheta) = e3 x r3 = (-r32, r31, 0)
+    dn0 = -(off[1] * r33 - off[2] * r32)
+    dn1 = -(off[2] * r31 - off[0] * r33)
+    dn2 = -(off[0] * r32 - off[1] * r31)
+    i2 = 1.0 / (r33 * r33)
+    H[0, 6] = (dn0 * r33 + num * r32) * i2
+    H[0, 7] = (dn1 * r33 - num * r31) * i2
+    H[0, 8] = dn2 * r33 * i2
+    y[0] = distance_m - h
+    R[0, 0] = noise * noise
+    return True
+
+
+def model(xn: np.ndarray, distance_m: float, cfg: RangeConfig) -> Measurement | None:
+    y, H, R = np.empty(1), np.empty((1, NE)), np.empty((1, 1))
+    if not _kernel(xn, distance_m, cfg.offset, cfg.noise, math.cos(cfg.max_tilt), cfg.ground_z, y, H, R):
+        return None
+    return Measurement(y, H, R)

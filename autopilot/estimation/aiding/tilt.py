@@ -11,6 +11,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from . import Measurement, rotation
 
@@ -26,23 +27,34 @@ def predict(xn: np.ndarray) -> np.ndarray:
     return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))])
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+@njit(cache=True)
+def _kernel(xn, roll, pitch, noise, y, H, R):
+    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
+    r31 = 2.0 * (x * z - w * yq)
+    r32 = 2.0 * (yq * z + w * x)
+    r33 = 1.0 - 2.0 * (x * x + yq * yq)
+    if 1.0 - abs(r31) < 1e-6:
+        return False                                 # pitch +-90 deg: roll undefined
+    H[:, :] = 0.0
+    # d R3j / d dtheta = e_j x r3:  e1 x r3 = (0, -r33, r32), e2 x r3 = (r33, 0, -r31), e3 x r3 = (-r32, r31, 0)
+    den = r32 * r32 + r33 * r33
+    H[0, 6] = (r33 * r33 + r32 * r32) / den
+    H[0, 7] = (-r32 * r31) / den
+    H[0, 8] = (-r33 * r31) / den
+    c = -1.0 / math.sqrt(1.0 - r31 * r31)
+    H[1, 6] = 0.0
+    H[1, 7] = c * -r33
+    H[1, 8] = c * r32
+    a = roll - math.atan2(r32, r33)
+    y[0] = (a + math.pi) % (2.0 * math.pi) - math.pi
+    y[1] = pitch + math.asin(r31)
+    R[0, 0] = R[1, 1] = noise * noise
+    R[0, 1] = R[1, 0] = 0.0
+    return True
 
 
 def model(xn: np.ndarray, roll: float, pitch: float, cfg: TiltConfig) -> Measurement | None:
-    R = rotation(xn)
-    r3 = R[2]
-    r31, r32, r33 = r3
-    if 1.0 - abs(r31) < 1e-6:
-        return None                                  # pitch +-90 deg: roll undefined
-    # e_j x r3 for j = 1, 2, 3
-    d31 = np.array([0.0, -r33, r32])
-    d32 = np.array([r33, 0.0, -r31])
-    d33 = np.array([-r32, r31, 0.0])
-    H = np.zeros((2, NE))
-    H[0, 6:9] = (r33 * d32 - r32 * d33) / (r32 * r32 + r33 * r33)
-    H[1, 6:9] = -d31 / math.sqrt(1.0 - r31 * r31)
-    h = np.array([math.atan2(r32, r33), -math.asin(r31)])
-    y = np.array([_wrap(roll - h[0]), pitch - h[1]])
-    return Measurement(y, H, np.eye(2) * cfg.noise * cfg.noise)
+    y, H, R = np.empty(2), np.empty((2, NE)), np.empty((2, 2))
+    if not _kernel(xn, roll, pitch, cfg.noise, y, H, R):
+        return None
+    return Measurement(y, H, R)
