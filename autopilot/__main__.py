@@ -1,0 +1,308 @@
+"""The autopilot process: the flight core behind the lockstep HIL link (and the GCS endpoint, if asked).
+
+    python -m autopilot [--instance N] [--controller baseline|nonlinear] [--vehicle V] [--feedback truth|ekf]
+                        [--trajectory FILE | --check hover] [--airborne] [--gain LOOP.FIELD=VALUE ...]
+                        [--gcs udp:127.0.0.1:14550] [--log DIR] [--record FILE.npz]
+
+It connects to the simulator on TCP 127.0.0.1:(4560 + instance) (retrying, bounded), sysid 1 + instance,
+and runs one loop per control tick: receive the tick's samples (``HilLink.recv_tick``; HIL_SENSOR's time is
+this process's only clock), step the ``FlightCore``, service the GCS endpoint (``service(t_us)``, once per
+step), answer with HIL_ACTUATOR_CONTROLS.  The core is initialised from the first tick's truth (the launch pad;
+``hil_link.initial_condition``), on the ground unless ``--airborne``.
+
+What it flies:
+- nothing given: the vehicle sits disarmed on the ground (a ground station arms it and flies missions over
+  ``--gcs``, when the navigator and endpoint exist);
+- ``--trajectory FILE`` (``Trajectory.to_dict`` JSON): armed from the start, flies it (scenarios);
+- ``--check hover``: armed, a built-in take-off to 3 m, hover, 4 m square, land; exits 0 once landed, 1
+  with the reason otherwise (the estimate strays > 5 m from the setpoint or tilts > 45 deg, or no
+  touchdown within 20 s of the planned one).
+
+Exit status: 0 when the run ended normally (landed after ``--check``, or the simulator ended the run),
+1 with ``error: autopilot: <reason>`` when the link is lost or the check fails, 2 for a bad flag.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+
+import numpy as np
+
+from .actuators import encode_controls
+from .core import TrajectoryGuidance
+from .hil_link import HilLink, LinkError, LinkLost, build_core, initial_condition
+
+BASE_PORT = 4560
+CHECKS = ("hover",)
+CHECK_MAX_ERR_M = 5.0
+CHECK_MAX_TILT = math.radians(45.0)
+CHECK_LAND_GRACE_S = 20.0
+
+
+class AutopilotError(RuntimeError):
+    pass
+
+
+def hover_check_trajectory(start_ned, yaw: float, height: float = 3.0, side: float = 4.0):
+    """Take off (2-8 s) to ``height`` m above the start, hover, fly a ``side`` m square (N, E, S, W legs of
+    4 s each, 1 s holds), hover, land (32-38 s) back at the start.  Returns (trajectory, land_at)."""
+    from .guidance.trajectory import Segment, Trajectory
+
+    n, e, d = (float(v) for v in start_ned)
+    up = d - height
+    pts = [(2.0, 8.0, [n, e, up, yaw]), (11.0, 15.0, [n + side, e, up, yaw]),
+           (16.0, 20.0, [n + side, e + side, up, yaw]), (21.0, 25.0, [n, e + side, up, yaw]),
+           (26.0, 30.0, [n, e, up, yaw]), (32.0, 38.0, [n, e, d, yaw])]
+    cur = np.array([n, e, d, yaw])
+    segs = []
+    for t0, t1, wp in pts:
+        wp = np.array(wp)
+        segs.append(Segment(t0, t1, cur, wp, "minjerk"))
+        cur = wp
+    return Trajectory([n, e, d, yaw], segs), 38.0
+
+
+class HoverCheck:
+    """Judges ``--check hover`` on the flight software's own estimate."""
+
+    def __init__(self, land_at: float, rest_z: float):
+        self.land_at, self.rest_z = land_at, rest_z
+        self.left_ground = False
+        self.result: tuple[int, str] | None = None
+
+    def update(self, t: float, core) -> tuple[int, str] | None:
+        st, sp = core.record.state, core.record.setpoint
+        if st is None:
+            return None
+        if st.position[2] < self.rest_z - 0.5:
+            self.left_ground = True
+        if sp is not None:
+            err = float(np.linalg.norm(np.asarray(st.position) - np.asarray(sp.position)))
+            if err > CHECK_MAX_ERR_M:
+                return 1, f"check hover failed: {err:.1f} m from the setpoint at t = {t:.2f} s"
+        q = st.quaternion
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2))))
+        if tilt > CHECK_MAX_TILT:
+            return 1, f"check hover failed: tilt {math.degrees(tilt):.0f} deg at t = {t:.2f} s"
+        if self.left_ground and core.landed:
+            return 0, f"check hover passed: landed at t = {t:.2f} s"
+        if t > self.land_at + CHECK_LAND_GRACE_S:
+            return 1, (f"check hover failed: not landed {CHECK_LAND_GRACE_S:g} s after the planned touchdown"
+                       if self.left_ground else "check hover failed: the vehicle never took off")
+        return None
+
+
+def make_gcs(address: str, core, instance: int, home):
+    """The GCS endpoint and the navigator it commands (issue 8), or an AutopilotError saying what is missing.
+    Returns (endpoint, guidance)."""
+    try:
+        from .gcs.endpoint import GcsEndpoint
+        from .navigation import Navigator  # type: ignore[attr-defined]
+        from .params import vehicle_param_store
+    except ImportError as exc:
+        raise AutopilotError(f"--gcs: the ground-station endpoint is not available in this build ({exc})") from None
+    nav = Navigator(core)                                    # the navigator is the core's Guidance
+    params = vehicle_param_store()
+    gcs = GcsEndpoint(nav, params, out=address, sysid=1 + instance, home=home)
+    return gcs, nav
+
+
+class Recorder:
+    """Per tick: time, setpoint, estimate, saturation (saved as .npz at the end, for the scenario shell)."""
+
+    def __init__(self):
+        self.rows: list = []
+
+    def add(self, t_us: int, core, out) -> None:
+        st, sp = core.record.state, core.record.setpoint
+        e = (*st.position, *st.velocity, *st.quaternion) if st is not None else (math.nan,) * 10
+        s = (sp.position[0], sp.position[1], sp.position[2], sp.yaw) if sp is not None else (math.nan,) * 4
+        self.rows.append((t_us, bool(out.saturated.any()), *s, *e))
+
+    def save(self, path: str, core, extra: dict) -> None:
+        a = np.array(self.rows, dtype=float).reshape(-1, 16)
+        np.savez(path, t_us=a[:, 0].astype(np.int64), saturated=a[:, 1].astype(bool), ref=a[:, 2:6],
+                 est=a[:, 6:16], landed=np.array(bool(core.landed)), extra=np.array(json.dumps(extra)))
+
+
+def run(args) -> int:
+    from .control.base import make_controller
+    from .control.gains import override_gains
+    from .control.tuning_defaults import default_gains
+    from .geodesy import Home
+    from .guidance.trajectory import Trajectory
+    from .hover_model import HoverModel
+
+    model = HoverModel.load(args.vehicle)
+    ctrl = make_controller(args.controller, model, override_gains(default_gains(args.controller, args.vehicle),
+                                                                  args.gain))
+    traj = land_at = None
+    if args.trajectory:
+        traj, land_at = Trajectory.load(args.trajectory)
+    core = build_core(model, ctrl, None, args.feedback)
+    home = Home(*args.home)
+    gcs = None
+    if args.gcs:
+        gcs, guidance = make_gcs(args.gcs, core, args.instance, home)
+        core.guidance = guidance
+    link = HilLink(port=BASE_PORT + args.instance, sysid=1 + args.instance,
+                   connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout)
+    rec = Recorder() if args.record else None
+    check = None
+    status, why = 0, ""
+    truth_fb = args.feedback == "truth"
+    wall0 = time.perf_counter()
+    t_us = 0
+    try:
+        link.connect()
+        print(f"autopilot: instance {args.instance} (sysid {1 + args.instance}) on tcp:127.0.0.1:"
+              f"{BASE_PORT + args.instance}, {args.controller} controller, {args.feedback} feedback", file=sys.stderr,
+              flush=True)
+        first = True
+        while True:
+            tick = link.recv_tick()
+            t_us = tick.t_us
+            if first:
+                first = False
+                if tick.truth is not None:
+                    pos, yaw = initial_condition(tick.truth)
+                else:
+                    pos, yaw = (0.0, 0.0, 0.0), 0.0
+                armed = traj is not None or args.check is not None
+                if args.check == "hover":
+                    traj, land_at = hover_check_trajectory(pos, yaw)
+                    check = HoverCheck(land_at, float(pos[2]))
+                if traj is not None:
+                    core.guidance = TrajectoryGuidance(traj, land_at)
+                core.reset(t_us, pos, yaw, on_ground=not args.airborne, armed=armed)
+            out = core.step(t_us, tick.samples, tick.truth if truth_fb else None)
+            if gcs is not None:
+                gcs.service(t_us)
+            st = core.record.state
+            link.send_command(t_us, encode_controls(out.u, out.armed), out.armed, core.record.setpoint,
+                              None if st is None else (st.position, st.velocity, st.quaternion, st.rates))
+            if rec is not None:
+                rec.add(t_us, core, out)
+            if check is not None:
+                res = check.update(t_us * 1e-6, core)
+                if res is not None:
+                    status, why = res
+                    break
+    except LinkLost as exc:
+        if link.peer_ended:
+            why = "the simulator ended the run"
+        else:
+            status, why = 1, str(exc)
+    except LinkError as exc:
+        status, why = 1, str(exc)
+    except KeyboardInterrupt:
+        status, why = 130, "interrupted"
+    finally:
+        link.close(announce=True)
+        if gcs is not None:
+            gcs.close()
+    wall = time.perf_counter() - wall0
+    sim = t_us * 1e-6
+    extra = {"link": link.stats, "wall_time_s": wall, "landed": bool(core.landed), "reason": why}
+    if core.estimator is not None:
+        try:
+            extra["innovation_rejects"] = {k: int(v) for k, v in
+                                           core.estimator.status.innovation_rejects().items()}
+        except Exception as exc:   # the status needs a reset filter: a run that never started has none
+            extra["innovation_rejects_error"] = str(exc)
+    if rec is not None:
+        rec.save(args.record, core, extra)
+    print(f"autopilot: {why} (t = {sim:.3f} s, {link.n_ticks} ticks, {wall:.2f} s wall); link "
+          f"{json.dumps(link.stats)}", file=sys.stderr, flush=True)
+    if status not in (0, 130):
+        print(f"error: autopilot: {why}", file=sys.stderr, flush=True)
+    return status
+
+
+def _sigterm(_signo, _frame):
+    raise KeyboardInterrupt
+
+
+def _parse_home(text: str) -> tuple:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals) or not -90 <= vals[0] <= 90:
+        raise AutopilotError(f"--home expects LAT,LON,ALT (deg, deg, m), got {text!r}")
+    return vals
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    from .control.base import ControllerError, controller_names
+    from .control.gains import GainError
+    from .core import FEEDBACKS
+    from .geodesy import JEZERO_HOME
+    from .guidance.trajectory import TrajectoryError
+    from .hover_model import HoverModelError
+
+    class Parser(argparse.ArgumentParser):
+        def error(self, message: str):
+            print(f"error: {self.prog}: {message} (see --help)", file=sys.stderr)
+            sys.exit(2)
+
+    ap = Parser(prog="python -m autopilot", description=__doc__.split("\n\n")[0],
+                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--instance", type=int, default=0, help="instance N: simulator TCP 4560+N, sysid 1+N")
+    ap.add_argument("--controller", default="nonlinear", help="baseline | nonlinear")
+    ap.add_argument("--vehicle", default="ingenuity", help="shipped hover model (ingenuity | demonstrator)")
+    ap.add_argument("--feedback", default="truth", help="truth | ekf")
+    ap.add_argument("--trajectory", default=None, metavar="FILE", help="fly this trajectory (JSON), armed")
+    ap.add_argument("--check", default=None, help="hover: the built-in take-off, square and land check")
+    ap.add_argument("--airborne", action="store_true", help="the vehicle starts in the air (scenarios)")
+    ap.add_argument("--gain", action="append", default=[], metavar="LOOP.FIELD=VALUE",
+                    help="override a controller gain")
+    ap.add_argument("--gcs", default=None, metavar="ADDRESS", help="GCS endpoint, e.g. udp:127.0.0.1:14550")
+    ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
+                    help="home for the GCS endpoint")
+    ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/autopilot.npz (the core's record)")
+    ap.add_argument("--record", default=None, metavar="FILE.npz", help="the core's record to this file")
+    ap.add_argument("--connect-timeout", type=float, default=20.0, help="wall s to reach the simulator")
+    ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of simulator silence = link lost")
+    args = ap.parse_args(argv)
+    try:
+        if args.instance < 0 or args.instance > 100:
+            raise AutopilotError(f"--instance must be 0..100, got {args.instance}")
+        if args.controller not in controller_names():
+            raise AutopilotError(f"unknown controller {args.controller!r}: choose one of "
+                                 f"{', '.join(controller_names())}")
+        if args.feedback not in FEEDBACKS:
+            raise AutopilotError(f"unknown feedback {args.feedback!r}: choose one of {', '.join(FEEDBACKS)}")
+        if args.check is not None and args.check not in CHECKS:
+            raise AutopilotError(f"unknown check {args.check!r}: choose one of {', '.join(CHECKS)}")
+        if args.check and args.trajectory:
+            raise AutopilotError("--check and --trajectory exclude each other")
+        for name, val in (("--connect-timeout", args.connect_timeout), ("--link-timeout", args.link_timeout)):
+            if not (math.isfinite(val) and val > 0):
+                raise AutopilotError(f"{name} must be > 0 s, got {val}")
+        args.home = _parse_home(args.home)
+        if args.log and not args.record:
+            from pathlib import Path
+
+            Path(args.log).mkdir(parents=True, exist_ok=True)
+            args.record = str(Path(args.log) / "autopilot.npz")
+        if args.trajectory:
+            from .guidance.trajectory import Trajectory
+
+            Trajectory.load(args.trajectory)
+        signal.signal(signal.SIGTERM, _sigterm)
+        return run(args)
+    except (AutopilotError, ControllerError, GainError, HoverModelError, TrajectoryError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

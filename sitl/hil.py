@@ -1,0 +1,458 @@
+"""The sitl process: the plant side (``sitl.runner.PlantSide``) behind PX4's simulator link, lockstep.
+
+    python -m sitl.hil [--instance N] [--scenario NAME | --start ground|hover:ALT] [--vehicle V] [--seed N]
+                       [--set NAME=VALUE ...] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S]
+                       [--speedup X] [--duration S] [--home LAT,LON,ALT] [--log DIR] [--record FILE.npz]
+
+It listens on TCP 127.0.0.1:(4560 + instance) and accepts one autopilot (``python -m autopilot``), then per
+control tick k (``autopilot.mavlink_hil`` documents the messages):
+
+    send tick k (sensors arriving at t_k, truth at x_k, HIL_SENSOR last)
+    step the physics x_k -> x_{k+1} with the command from tick k-1     <- meanwhile the autopilot computes
+    wait for HIL_ACTUATOR_CONTROLS answering tick k                       the command from tick k's sensors
+    that command acts from t_{k+1}
+
+so the allowed one period of computation delay overlaps the two processes, and the flight is the in-process
+runner's bit for bit.  ``--speedup X`` paces tick k to wall time t_k / X (0: as fast as possible); the pacer is
+the only wall-clock use, apart from the link timeout (``--link-timeout``, wall seconds without an answer:
+then the run stops with "autopilot link lost", exit status 1).  A HEARTBEAT with MAV_STATE_POWEROFF from the
+autopilot ends the run normally (exit 0); so does the end of ``--duration``, announced to the autopilot the
+same way.  Stale, out-of-order or malformed messages are counted and dropped (stats on stderr at the end).
+
+Flight record: ``--log DIR`` writes ``DIR/flight.tlog``, every frame of the link both ways (sensors, truth,
+commands, setpoints, estimates), each behind the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the
+run's start, plus simulation time), flushed at least every 0.5 s of wall time and every simulated second.
+``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from autopilot import mavlink_hil as M
+from autopilot.core import CONTROL_PERIOD_US
+from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
+
+from . import params as P
+from .cliargs import ArgumentParser
+from .runner import PlantSide
+from .sensors import SensorParams, SensorSuite, split_overrides
+
+BASE_PORT = 4560
+SIM_SYSID, SIM_COMPID = 1, 200          # as Gazebo's plugin
+TRUTH_HSQ_EVERY = 10                    # HIL_STATE_QUATERNION every 10th tick (50 Hz); ODOMETRY every tick
+
+
+class SitlError(RuntimeError):
+    pass
+
+
+class PeerEnded(Exception):
+    """The autopilot ended the run (HEARTBEAT MAV_STATE_POWEROFF)."""
+
+
+class PeerLost(RuntimeError):
+    pass
+
+
+# ---------------------------------------------------------------- the link, simulator side
+class SimLink:
+    """TCP server for one autopilot; one ``send_tick`` and one ``recv_command`` per control tick."""
+
+    def __init__(self, port: int, accept_timeout_s: float = 30.0, link_timeout_s: float = 5.0,
+                 home=JEZERO_HOME, radius_m: float = MARS_RADIUS_M):
+        self.port = port
+        self.accept_timeout_s, self.link_timeout_s = accept_timeout_s, link_timeout_s
+        self.home, self.radius_m = home, radius_m
+        self.writer = M.Writer(SIM_SYSID, SIM_COMPID)
+        self.parser = M.Parser()
+        self.counts = {"stale_commands": 0, "future_commands": 0, "unexpected_msg": 0, "decode_error": 0,
+                       "range_inexact": 0}
+        self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.srv.bind(("127.0.0.1", port))
+        except OSError as exc:
+            self.srv.close()
+            raise SitlError(f"cannot listen on tcp:127.0.0.1:{port} ({exc.strerror}): another simulator "
+                            "instance? choose another --instance") from None
+        self.srv.listen(1)
+        self.sock: socket.socket | None = None
+        self._frames: list = []
+        self._setpoint = None
+        self.peer_heartbeat = False
+        self.tlog: bytearray | None = None
+
+    @property
+    def stats(self) -> dict:
+        return {**self.parser.stats, **self.counts}
+
+    def accept(self) -> None:
+        self.srv.settimeout(self.accept_timeout_s)
+        try:
+            s, _ = self.srv.accept()
+        except TimeoutError:
+            raise SitlError(f"no autopilot connected to tcp:127.0.0.1:{self.port} within "
+                            f"{self.accept_timeout_s:g} s") from None
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        s.settimeout(self.link_timeout_s)
+        self.sock = s
+
+    def enable_tlog(self) -> bytearray:
+        self.tlog = bytearray()
+        self.writer.log = self.tlog
+        self.parser.log = self.tlog
+        return self.tlog
+
+    def set_stamp(self, stamp_us: int) -> None:
+        st = struct.pack(">Q", stamp_us)
+        self.writer.stamp = st
+        self.parser.stamp = st
+
+    def send_tick(self, k: int, samples, truth) -> None:
+        w = self.writer
+        imu = None
+        for s in samples:
+            kind = type(s).__name__
+            if kind == "ImuSample":
+                imu = s
+            elif kind == "RangeSample":
+                M.add_distance_sensor(w, s)
+                if not M.range_exact(s):
+                    self.counts["range_inexact"] += 1
+            elif kind == "FlowSample":
+                M.add_optical_flow(w, s)
+            elif kind == "TiltSample":
+                M.add_inclinometer(w, s)
+        M.add_odometry(w, truth)
+        if k % TRUTH_HSQ_EVERY == 0:
+            M.add_hil_state_quaternion(w, truth, self.home[0], self.home[1], self.home[2], self.radius_m)
+        if imu is None:
+            raise SitlError("the sensor suite gave no IMU sample: HIL_SENSOR is the autopilot's clock")
+        M.add_hil_sensor(w, imu)
+        self._send(w.take())
+
+    def send_end(self) -> None:
+        """Announce the end of the run (HEARTBEAT, MAV_STATE_POWEROFF), then close."""
+        if self.sock is None:
+            return
+        try:
+            M.add_heartbeat(self.writer, M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, M.MAV_STATE_POWEROFF)
+            self.sock.sendall(self.writer.take())
+        except OSError:
+            pass
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(data)
+        except OSError as exc:
+            raise PeerLost(f"autopilot link lost while sending ({exc})") from None
+
+    def recv_command(self, t_us: int):
+        """-> (controls[16], armed, setpoint (n, e, d, yaw) or None) answering tick ``t_us``.  Bounded."""
+        while True:
+            frames = self._frames
+            while frames:
+                fr = frames.pop(0)
+                mid = fr.msgid
+                try:
+                    if mid == M.HIL_ACTUATOR_CONTROLS.msgid:
+                        tc, _flags, controls, mode = M.decode_actuator_controls(fr.payload)
+                        sp, self._setpoint = self._setpoint, None
+                        if tc < t_us:
+                            self.counts["stale_commands"] += 1
+                            continue
+                        if tc > t_us:
+                            self.counts["future_commands"] += 1
+                            continue
+                        return controls, bool(mode & M.MODE_ARMED), sp
+                    if mid == M.POSITION_TARGET_LOCAL_NED.msgid:
+                        ms, sp = M.decode_position_target(fr.payload)
+                        self._setpoint = sp if ms == t_us // 1000 else None
+                    elif mid == M.HEARTBEAT.msgid:
+                        self.peer_heartbeat = True
+                        if M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
+                            raise PeerEnded()
+                    elif mid in (M.LOCAL_POSITION_NED.msgid, M.ATTITUDE_QUATERNION.msgid):
+                        pass      # the estimate, for the record (already in the tlog)
+                    else:
+                        self.counts["unexpected_msg"] += 1
+                except PeerEnded:
+                    raise
+                except Exception:
+                    self.counts["decode_error"] += 1
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                raise PeerLost(f"autopilot silent for {self.link_timeout_s:g} s at t = {t_us * 1e-6:.3f} s "
+                               "(link lost)") from None
+            except OSError as exc:
+                raise PeerLost(f"autopilot link lost ({exc})") from None
+            if not data:
+                raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run")
+            self._frames = self.parser.feed(data)
+
+    def close(self) -> None:
+        for s in (self.sock, self.srv):
+            if s is not None:
+                try:
+                    s.close()
+                except OSError:
+                    pass
+        self.sock = None
+
+
+# ---------------------------------------------------------------- configuration
+@dataclass
+class SitlConfig:
+    instance: int = 0
+    vehicle: str = "ingenuity"
+    seed: int = 0
+    sets: tuple = ()
+    wind: tuple | None = None          # (n, e, d) m/s
+    gust: tuple | None = None          # (speed m/s, direction deg, start s, duration s)
+    speedup: float = 1.0
+    duration: float | None = None
+    scenario: str | None = None
+    start: str = "ground"              # "ground" or "hover:ALT"
+    home: tuple = JEZERO_HOME
+    log_dir: str | None = None
+    record: str | None = None
+    accept_timeout_s: float = 30.0
+    link_timeout_s: float = 5.0
+
+
+def parse_floats(text: str, n_min: int, n_max: int, what: str) -> tuple:
+    parts = [p.strip() for p in str(text).split(",")]
+    if not (n_min <= len(parts) <= n_max):
+        raise P.ParamError(f"{what} expects {n_min}{'-' + str(n_max) if n_max != n_min else ''} "
+                           f"comma-separated numbers, got {text!r}")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise P.ParamError(f"{what} expects numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise P.ParamError(f"{what} expects finite numbers, got {text!r}")
+    return vals
+
+
+def wind_sets(wind, gust) -> dict:
+    """``--wind N,E[,D]`` and ``--gust SPEED,DIR_DEG,START_S,DURATION_S`` as plant parameter overrides."""
+    out = {}
+    if wind is not None:
+        out.update(wind_north=wind[0], wind_east=wind[1], wind_down=wind[2] if len(wind) > 2 else 0.0)
+    if gust is not None:
+        out.update(gust_speed=gust[0], gust_direction=math.radians(gust[1]), gust_start=gust[2],
+                   gust_duration=gust[3])
+    return out
+
+
+def build_plant_side(cfg: SitlConfig):
+    """-> (PlantSide, x0, duration, keep_log) for the configuration (a scenario's setup when given)."""
+    extra = wind_sets(cfg.wind, cfg.gust)
+    sets = list(cfg.sets) + [f"{k}={v!r}" for k, v in extra.items()]
+    if cfg.scenario is not None:
+        from .scenarios.run import scenario_setup
+
+        fs = scenario_setup(cfg.scenario, cfg.vehicle, sets)
+        v, e, sp, x0, u0 = fs.v, fs.e, fs.sensor_params, fs.x0, fs.u0
+        duration = fs.sc.duration if cfg.duration is None else cfg.duration
+    else:
+        from .analysis.trim import trim_hover
+        from .plant import Plant
+
+        v0, e0 = P.preset(cfg.vehicle)
+        plant_vals, sensor_vals = split_overrides(P.parse_sets(sets))
+        v, e = P.with_overrides(v0, e0, plant_vals)
+        sp = SensorParams().with_overrides(sensor_vals)
+        plant = Plant(v, e)
+        if cfg.start == "ground":
+            x0, u0 = plant.resting_state(), None
+        else:
+            tr = trim_hover(v, e)
+            x0, u0 = plant.hover_state(float(cfg.start.split(":", 1)[1]), tr), np.asarray(tr.u, dtype=float)
+        duration = cfg.duration
+    sensors = SensorSuite(sp, cfg.seed, v)
+    side = PlantSide(v, e, cfg.seed, sensors=sensors, u0=u0)
+    return side, x0, duration, cfg.record is not None
+
+
+# ---------------------------------------------------------------- the run
+class TlogFile:
+    FLUSH_WALL_S = 0.5
+
+    def __init__(self, path: Path, buf: bytearray):
+        self.path = path
+        self.f = open(path, "wb")    # noqa: SIM115 - kept open for the run, closed in close()
+        self.buf = buf
+        self.last = time.monotonic()
+
+    def maybe_flush(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self.last >= self.FLUSH_WALL_S:
+            self.flush()
+            self.last = now
+
+    def flush(self) -> None:
+        if self.buf:
+            self.f.write(self.buf)
+            self.buf.clear()
+        self.f.flush()
+
+    def close(self) -> None:
+        self.flush()
+        self.f.close()
+
+
+def run(cfg: SitlConfig, out=sys.stderr) -> int:
+    side, x0, duration, keep = build_plant_side(cfg)
+    port = BASE_PORT + cfg.instance
+    link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home)
+    tlog = None
+    status, why = 0, ""
+    wall0 = time.perf_counter()
+    try:
+        print(f"sitl: instance {cfg.instance}: waiting for the autopilot on tcp:127.0.0.1:{port}", file=out,
+              flush=True)
+        link.accept()
+        if cfg.log_dir:
+            d = Path(cfg.log_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            tlog = TlogFile(d / "flight.tlog", link.enable_tlog())
+        epoch_us = int(time.time() * 1e6)       # the tlog's epoch (a label; the run's clock is t_k)
+        side.start(x0, duration, keep=keep)
+        speedup = cfg.speedup
+        wall0 = time.perf_counter()
+        ticks_per_s = 1_000_000 // CONTROL_PERIOD_US
+        while True:
+            t_us, samples, truth = side.observe()
+            k = side.k
+            if speedup > 0:
+                lag = wall0 + t_us * 1e-6 / speedup - time.perf_counter()
+                if lag > 0:
+                    time.sleep(lag)
+            if tlog is not None:
+                link.set_stamp(epoch_us + t_us)
+            link.send_tick(k, samples, truth)
+            side.advance()
+            controls, armed, sp = link.recv_command(t_us)
+            side.command(controls, armed)
+            more = side.record(sp)
+            if tlog is not None and (k % ticks_per_s == 0 or (k & 63) == 0):
+                tlog.maybe_flush(force=k % ticks_per_s == 0)
+            if not more:
+                why = "end of the run" if side.stable else f"flight ended: {side.reason}"
+                link.send_end()
+                break
+    except PeerEnded:
+        why = "the autopilot ended the run"
+    except PeerLost as exc:
+        status, why = 1, str(exc)
+    except KeyboardInterrupt:
+        status, why = 130, "interrupted"
+        link.send_end()
+    finally:
+        link.close()
+        if tlog is not None:
+            tlog.close()
+    wall = time.perf_counter() - wall0
+    sim = max(side.k, 0) * CONTROL_PERIOD_US * 1e-6
+    summary = {"sim_time_s": sim, "wall_time_s": wall, "rtf": sim / wall if wall > 0 else None,
+               "ticks": side.k + 1, "link": link.stats, "stable": side.stable, "reason": side.reason or None}
+    if cfg.record and side.k >= 0:
+        log = side.finish()
+        np.savez(cfg.record, t=log.t, state=log.state, ref=log.ref, u=log.u, wind=log.wind,
+                 stable=np.array(log.stable), reason=np.array(log.reason), wall_time_s=np.array(wall),
+                 summary=np.array(json.dumps(summary)))
+    print(f"sitl: {why} at t = {sim:.3f} s ({side.k + 1} ticks, {wall:.2f} s wall, "
+          f"{sim / wall if wall > 0 else 0:.1f}x real time); link {json.dumps(link.stats)}", file=out, flush=True)
+    if status == 1:
+        print(f"error: sitl: {why}", file=sys.stderr, flush=True)
+    return status
+
+
+def _sigterm(_signo, _frame):
+    raise KeyboardInterrupt
+
+
+def add_flags(ap) -> None:
+    ap.add_argument("--instance", type=int, default=0,
+                    help="instance N: TCP port 4560+N for the autopilot (default 0)")
+    ap.add_argument("--vehicle", default="ingenuity", help="vehicle preset (default ingenuity)")
+    ap.add_argument("--seed", type=int, default=0, help="run seed: wind turbulence and sensors (default 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a plant or sensor parameter (python -m sitl.analysis params lists them)")
+    ap.add_argument("--wind", default=None, metavar="N,E[,D]", help="steady wind, NED m/s (default none)")
+    ap.add_argument("--gust", default=None, metavar="SPEED,DIR_DEG,START_S,DURATION_S",
+                    help="discrete gust: m/s, toward deg from north, start s, duration s (default none)")
+    ap.add_argument("--speedup", type=float, default=1.0,
+                    help="pace to X times real time; 0 = as fast as possible (default 1)")
+    ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
+                    help="home, deg, deg, m (default Jezero: %(default)s)")
+
+
+def config_from_args(args) -> SitlConfig:
+    if args.instance < 0 or args.instance > 100:
+        raise P.ParamError(f"--instance must be 0..100, got {args.instance}")
+    if not (math.isfinite(args.speedup) and args.speedup >= 0):
+        raise P.ParamError(f"--speedup must be >= 0 (0 = as fast as possible), got {args.speedup}")
+    home = parse_floats(args.home, 3, 3, "--home")
+    if not (-90 <= home[0] <= 90 and -180 <= home[1] <= 360):
+        raise P.ParamError(f"--home latitude must be -90..90 and longitude -180..360, got {args.home!r}")
+    wind = parse_floats(args.wind, 2, 3, "--wind") if args.wind else None
+    gust = parse_floats(args.gust, 4, 4, "--gust") if args.gust else None
+    if gust is not None and (gust[0] < 0 or gust[2] < 0 or gust[3] < 0):
+        raise P.ParamError(f"--gust speed, start and duration must be >= 0, got {args.gust!r}")
+    return SitlConfig(instance=args.instance, vehicle=args.vehicle, seed=args.seed, sets=tuple(args.set),
+                      wind=wind, gust=gust, speedup=args.speedup, home=home)
+
+
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog="python -m sitl.hil", description=__doc__.split("\n\n")[0])
+    add_flags(ap)
+    ap.add_argument("--scenario", default=None, help="fly a scenario's plant setup (default: none)")
+    ap.add_argument("--start", default="ground", help="ground | hover:ALT (without --scenario; default ground)")
+    ap.add_argument("--duration", type=float, default=None, help="simulated s (default: until stopped)")
+    ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/flight.tlog (default: none)")
+    ap.add_argument("--record", default=None, metavar="FILE.npz", help="save the plant-side flight log")
+    ap.add_argument("--accept-timeout", type=float, default=30.0, help="wall s to wait for the autopilot")
+    ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of autopilot silence = link lost")
+    args = ap.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        if args.start != "ground":
+            if not args.start.startswith("hover:"):
+                raise P.ParamError(f"--start must be ground or hover:ALT, got {args.start!r}")
+            parse_floats(args.start.split(":", 1)[1], 1, 1, "--start hover:ALT")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise P.ParamError(f"--duration must be > 0 s, got {args.duration}")
+        for name, val in (("--accept-timeout", args.accept_timeout), ("--link-timeout", args.link_timeout)):
+            if not (math.isfinite(val) and val > 0):
+                raise P.ParamError(f"{name} must be > 0 s, got {val}")
+        cfg.scenario, cfg.start, cfg.duration = args.scenario, args.start, args.duration
+        cfg.log_dir, cfg.record = args.log, args.record
+        cfg.accept_timeout_s, cfg.link_timeout_s = args.accept_timeout, args.link_timeout
+        build_plant_side(cfg)   # validate the plant setup before listening (one-line errors)
+    except (P.ParamError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        return run(cfg)
+    except SitlError as exc:
+        print(f"error: sitl: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,307 @@
+"""``mars-sitl [flags]``: start the sitl process and the autopilot process, wire them, run, stop both cleanly.
+
+    mars-sitl [--speedup X] [--controller C] [--vehicle V] [--feedback truth|ekf] [--check hover]
+              [--home LAT,LON,ALT] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S] [--set NAME=VALUE]
+              [--seed N] [--instance N] [--out ADDRESS] [--log DIR] [--duration S]
+
+Ports and ids of instance N (so several vehicles run at once): simulator link TCP 127.0.0.1:4560+N (PX4's
+``simulator_tcp_port``), sysid 1+N, telemetry to ``--out`` (default udp:127.0.0.1:14550+10N, ArduPilot's
+spacing of SITL instances).  The launcher runs until interrupted (Ctrl-C, SIGTERM) or until the autopilot
+exits (``--check hover`` exits once landed), then stops both processes (SIGTERM, then SIGKILL after 5 s: no
+orphans, ports freed) and exits with the autopilot's status (or the simulator's, if that failed).
+
+``fly_lockstep`` is the same pair of processes for ``python -m sitl.scenarios run ... --shell lockstep``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import params as P
+from .cliargs import ArgumentParser
+from .hil import BASE_PORT, add_flags, config_from_args
+
+GCS_BASE_PORT = 14550
+GCS_PORT_STRIDE = 10
+STOP_GRACE_S = 5.0
+REPO = Path(__file__).resolve().parent.parent
+
+
+class LaunchError(RuntimeError):
+    pass
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def port_free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def free_instance(first: int = 20, last: int = 99) -> int:
+    """An instance whose simulator port is free now (start at a pid-dependent offset to avoid collisions)."""
+    span = last - first + 1
+    off = os.getpid() % span
+    for i in range(span):
+        n = first + (off + i) % span
+        if port_free(BASE_PORT + n):
+            return n
+    raise LaunchError(f"no free simulator port in tcp:{BASE_PORT + first}-{BASE_PORT + last}")
+
+
+def stop(procs, grace_s: float = STOP_GRACE_S) -> None:
+    """SIGTERM every live child, wait, SIGKILL what is left (bounded)."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            try:
+                p.send_signal(signal.SIGTERM)
+            except OSError:
+                pass
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        if p is None:
+            continue
+        try:
+            p.wait(timeout=max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def spawn(args: list[str], **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, *args], cwd=str(REPO), env=_env(), **kw)
+
+
+def gcs_available() -> tuple[bool, str]:
+    try:
+        from autopilot.gcs.endpoint import GcsEndpoint  # noqa: F401
+        from autopilot.navigation import Navigator  # type: ignore[attr-defined]  # noqa: F401
+    except ImportError as exc:
+        return False, str(exc)
+    return True, ""
+
+
+# ---------------------------------------------------------------- the scenario shell
+def fly_lockstep(fs, controller: str, seed: int, feedback: str, sets: list[str], gain_sets: list[str],
+                 keep_dir: str | None = None, instance: int | None = None, timeout_s: float | None = None):
+    """Fly a scenario setup (``sitl.scenarios.run.FlightSetup``) through the two processes at --speedup 0.
+    -> (FlightLog, core landed, extra dict).  Raises LaunchError with both processes' last words."""
+    from .runner import FlightLog
+
+    inst = free_instance() if instance is None else instance
+    tmp = tempfile.TemporaryDirectory(prefix="mars-lockstep-") if keep_dir is None else None
+    d = Path(keep_dir) if keep_dir is not None else Path(tmp.name)
+    d.mkdir(parents=True, exist_ok=True)
+    traj_file = d / "trajectory.json"
+    traj_file.write_text(json.dumps(fs.sc.trajectory.to_dict(fs.sc.land_at)))
+    plant_rec, ap_rec = d / "plant.npz", d / "autopilot.npz"
+    sitl_cmd = ["-m", "sitl.hil", "--instance", str(inst), "--scenario", fs.name, "--vehicle", fs.vehicle,
+                "--seed", str(seed), "--speedup", "0", "--record", str(plant_rec)]
+    for s in sets:
+        sitl_cmd += ["--set", s]
+    if keep_dir is not None:
+        sitl_cmd += ["--log", str(d)]
+    ap_cmd = ["-m", "autopilot", "--instance", str(inst), "--controller", controller, "--vehicle", fs.vehicle,
+              "--feedback", feedback, "--trajectory", str(traj_file), "--record", str(ap_rec)]
+    if not fs.on_ground:
+        ap_cmd.append("--airborne")
+    for g in gain_sets:
+        ap_cmd += ["--gain", g]
+    limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * fs.sc.duration
+    sitl = ap = None
+    logs = {"sitl": d / "sitl.err", "autopilot": d / "autopilot.err"}
+    try:
+        with open(logs["sitl"], "wb") as fe_s, open(logs["autopilot"], "wb") as fe_a:
+            sitl = spawn(sitl_cmd, stdout=subprocess.DEVNULL, stderr=fe_s)
+            ap = spawn(ap_cmd, stdout=subprocess.DEVNULL, stderr=fe_a)
+            deadline = time.monotonic() + limit
+            for p in (sitl, ap):
+                try:
+                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    raise LaunchError(f"lockstep run did not finish within {limit:.0f} s") from None
+        codes = {"sitl": sitl.returncode, "autopilot": ap.returncode}
+        if codes["sitl"] != 0 or codes["autopilot"] != 0 or not plant_rec.exists() or not ap_rec.exists():
+            last = {k: (v.read_text(errors="replace").strip().splitlines() or ["(nothing)"])[-1]
+                    for k, v in logs.items()}
+            raise LaunchError(f"lockstep run failed (exit sitl {codes['sitl']}, autopilot {codes['autopilot']}): "
+                              f"sitl: {last['sitl']}; autopilot: {last['autopilot']}")
+        with np.load(plant_rec) as z:
+            pl = {k: z[k] for k in z.files}
+        with np.load(ap_rec) as z:
+            apr = {k: z[k] for k in z.files}
+    finally:
+        stop([ap, sitl])
+        if tmp is not None:
+            tmp.cleanup()
+    n = len(pl["t"])
+    t_us = np.rint(pl["t"] * 1e6).astype(np.int64)
+    idx = {int(t): i for i, t in enumerate(apr["t_us"])}
+    est = np.full((n, 10), np.nan)
+    sat = np.zeros(n, dtype=bool)
+    for j, t in enumerate(t_us):
+        i = idx.get(int(t))
+        if i is not None:
+            est[j] = apr["est"][i]
+            sat[j] = apr["saturated"][i]
+    summary = json.loads(str(pl["summary"]))
+    log = FlightLog(t=pl["t"], state=pl["state"], ref=pl["ref"], u=pl["u"], saturated=sat, wind=pl["wind"],
+                    est=est, stable=bool(pl["stable"]), reason=str(pl["reason"]),
+                    wall_time_s=float(pl["wall_time_s"]))
+    ap_extra = json.loads(str(apr["extra"]))
+    extra = {"link": {"sitl": summary["link"], "autopilot": ap_extra.get("link")}, "instance": inst}
+    if "innovation_rejects" in ap_extra:
+        extra["innovation_rejects"] = ap_extra["innovation_rejects"]
+    return log, bool(apr["landed"]), extra
+
+
+# ---------------------------------------------------------------- mars-sitl
+def build_parser() -> ArgumentParser:
+    import argparse
+
+    ap = ArgumentParser(prog="mars-sitl", description="Start the two-process SITL (sitl + autopilot processes). "
+                        "Other commands: mars-sitl analysis|scenarios|demo|campaign ...",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_flags(ap)
+    ap.add_argument("--controller", default="nonlinear", help="baseline | nonlinear")
+    ap.add_argument("--feedback", default="truth", help="truth | ekf (ekf: the navigation filter flies)")
+    ap.add_argument("--check", default=None, help="hover: fly the built-in take-off/square/land check, exit 0 "
+                    "once landed")
+    ap.add_argument("--out", default=None, metavar="ADDRESS",
+                    help="telemetry destination of the GCS endpoint (default udp:127.0.0.1:14550+10N)")
+    ap.add_argument("--log", default=None, metavar="DIR", help="flight records: DIR/flight.tlog, DIR/autopilot.npz")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (default: "
+                    "run until interrupted or the autopilot exits)")
+    ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of peer silence = link lost")
+    return ap
+
+
+def main(argv=None) -> int:
+    from autopilot.control.base import controller_names
+    from autopilot.core import FEEDBACKS
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        if args.controller not in controller_names():
+            raise P.ParamError(f"unknown controller {args.controller!r}: choose one of "
+                               f"{', '.join(controller_names())}")
+        if args.feedback not in FEEDBACKS:
+            raise P.ParamError(f"unknown feedback {args.feedback!r}: choose one of {', '.join(FEEDBACKS)}")
+        if args.check is not None and args.check != "hover":
+            raise P.ParamError(f"unknown check {args.check!r}: choose hover")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise P.ParamError(f"--duration must be > 0 s, got {args.duration}")
+        if not (math.isfinite(args.link_timeout) and args.link_timeout > 0):
+            raise P.ParamError(f"--link-timeout must be > 0 s, got {args.link_timeout}")
+        out = args.out or f"udp:127.0.0.1:{GCS_BASE_PORT + GCS_PORT_STRIDE * args.instance}"
+        if not out.startswith(("udp:", "udpout:", "udpin:")):
+            raise P.ParamError(f"--out must be udp:HOST:PORT, got {out!r}")
+        host_port = out.split(":", 1)[1]
+        if host_port.rsplit(":", 1)[0] not in ("127.0.0.1", "localhost"):
+            raise P.ParamError(f"--out must stay on 127.0.0.1 (this SITL never sends elsewhere), got {out!r}")
+        from .hil import build_plant_side
+
+        build_plant_side(cfg)       # validate --set/--wind/--gust/--vehicle before starting anything
+        port = BASE_PORT + args.instance
+        if not port_free(port):
+            raise P.ParamError(f"tcp:127.0.0.1:{port} is in use (another instance?): choose another --instance")
+    except (P.ParamError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    sitl_cmd = ["-m", "sitl.hil", "--instance", str(args.instance), "--vehicle", args.vehicle, "--seed",
+                str(args.seed), "--speedup", repr(args.speedup), "--home", args.home,
+                "--link-timeout", repr(args.link_timeout)]
+    for s in args.set:
+        sitl_cmd += ["--set", s]
+    if args.wind:
+        sitl_cmd += ["--wind", args.wind]
+    if args.gust:
+        sitl_cmd += ["--gust", args.gust]
+    if args.log:
+        sitl_cmd += ["--log", args.log]
+    if args.duration:
+        sitl_cmd += ["--duration", repr(args.duration)]
+    ap_cmd = ["-m", "autopilot", "--instance", str(args.instance), "--controller", args.controller, "--vehicle",
+              args.vehicle, "--feedback", args.feedback, "--home", args.home,
+              "--link-timeout", repr(args.link_timeout)]
+    if args.check:
+        ap_cmd += ["--check", args.check]
+    if args.log:
+        ap_cmd += ["--log", args.log]
+    ok, why = gcs_available()
+    if ok:
+        ap_cmd += ["--gcs", out]
+    procs: list = []
+
+    def on_term(_signo, _frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    code = 0
+    try:
+        sitl = spawn(sitl_cmd)
+        procs.append(sitl)
+        ap_proc = spawn(ap_cmd)
+        procs.append(ap_proc)
+        print(f"mars-sitl: instance {cfg.instance}: simulator tcp:127.0.0.1:{BASE_PORT + cfg.instance}, "
+              f"sysid {1 + cfg.instance}, speedup {cfg.speedup:g}", file=sys.stderr, flush=True)
+        if ok:
+            print(f"mars-sitl: ground stations: the vehicle sends telemetry to {out} (listen there, e.g. "
+                  f"QGroundControl's default, or mavproxy.py --master=udpin:{host_port}) and answers whoever "
+                  "talks to it", file=sys.stderr, flush=True)
+        else:
+            print(f"mars-sitl: ground stations: endpoint not available in this build ({why})", file=sys.stderr,
+                  flush=True)
+        if args.log:
+            print(f"mars-sitl: flight record: {Path(args.log) / 'flight.tlog'}", file=sys.stderr, flush=True)
+        while True:
+            a, s = ap_proc.poll(), sitl.poll()
+            if a is not None:
+                code = a
+                break
+            if s is not None:
+                try:   # the autopilot sees the end (or the loss) of the link and exits by itself
+                    code = ap_proc.wait(timeout=args.link_timeout + 5.0)
+                except subprocess.TimeoutExpired:
+                    code = 1
+                if s != 0 and code == 0:
+                    code = s
+                break
+            time.sleep(0.1)
+        if code == 0 and sitl.poll() not in (None, 0):
+            code = sitl.returncode
+    except KeyboardInterrupt:
+        code = 130
+        print("mars-sitl: stopping", file=sys.stderr, flush=True)
+    finally:
+        stop(procs)
+        signal.signal(signal.SIGTERM, old)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
