@@ -41,7 +41,7 @@ def run_once(samples, flags, gravity):
     handle, output, ground = est.handle, est.output, est.set_on_ground
     n = 0
     t0 = time.perf_counter()
-    for s, g in zip(samples, flags):
+    for s, g in zip(samples, flags, strict=True):
         handle(s)
         if g is not None:
             output()

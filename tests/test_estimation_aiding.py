@@ -82,7 +82,7 @@ def test_flow_jacobian_and_innovation(off):
         m = flow.model(xn, z[0], z[1], 255, geo, cfg)
         assert m is not None
         np.testing.assert_allclose(m.innovation, [1e-3, -2e-3], atol=1e-10)
-        J = numeric_jacobian(lambda x: flow.predict(x, geo, cfg), xn)
+        J = numeric_jacobian(lambda x, geo=geo: flow.predict(x, geo, cfg), xn)
         np.testing.assert_allclose(m.H, J, atol=1e-7, rtol=1e-5)
 
 
