@@ -84,7 +84,8 @@ def plot_campaign(campaign: Campaign, records: list[dict], store: ResultsDir) ->
             ax.set_xlabel(p)
             ax.grid(True, alpha=0.3)
         axes[0][0].set_ylabel(f"{t.metric} ({t.units})")
-        axes[0][0].legend(fontsize=7)
+        if axes[0][0].get_legend_handles_labels()[0]:
+            axes[0][0].legend(fontsize=7)
         fig.suptitle(f"{t.metric} against the dispersed parameters ({title})", fontsize=9)
         save(fig, f"scatter_{_fname(t.metric)}.png")
 

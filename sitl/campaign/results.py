@@ -171,7 +171,8 @@ def numeric_series(records: list[dict], metric: str) -> np.ndarray:
 def percentiles(x: np.ndarray) -> dict:
     """p50, p95 (linear interpolation) and max; an interpolation between two infinite values is inf."""
     def q(p):
-        v = float(np.percentile(x, p))
+        with np.errstate(invalid="ignore"):  # inf - inf inside the interpolation
+            v = float(np.percentile(x, p))
         return math.inf if math.isnan(v) else v
     return {"p50": q(50), "p95": q(95), "max": float(np.max(x))}
 
