@@ -105,7 +105,7 @@ def make_gcs(address: str, core, instance: int, home):
         from .params import vehicle_param_store
     except ImportError as exc:
         raise AutopilotError(f"--gcs: the ground-station endpoint is not available in this build ({exc})") from None
-    nav = Navigator(core)                                    # the navigator is the core's Guidance
+    nav = Navigator(core, home=home)                         # the navigator is the core's Guidance
     params = vehicle_param_store()
     gcs = GcsEndpoint(nav, params, out=address, sysid=1 + instance, home=home)
     return gcs, nav

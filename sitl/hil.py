@@ -387,18 +387,18 @@ def _sigterm(_signo, _frame):
 
 def add_flags(ap) -> None:
     ap.add_argument("--instance", type=int, default=0,
-                    help="instance N: TCP port 4560+N for the autopilot (default 0)")
-    ap.add_argument("--vehicle", default="ingenuity", help="vehicle preset (default ingenuity)")
-    ap.add_argument("--seed", type=int, default=0, help="run seed: wind turbulence and sensors (default 0)")
+                    help="instance N: TCP port 4560+N for the autopilot")
+    ap.add_argument("--vehicle", default="ingenuity", help="vehicle preset")
+    ap.add_argument("--seed", type=int, default=0, help="run seed: wind turbulence and sensors")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a plant or sensor parameter (python -m sitl.analysis params lists them)")
-    ap.add_argument("--wind", default=None, metavar="N,E[,D]", help="steady wind, NED m/s (default none)")
+    ap.add_argument("--wind", default=None, metavar="N,E[,D]", help="steady wind, NED m/s")
     ap.add_argument("--gust", default=None, metavar="SPEED,DIR_DEG,START_S,DURATION_S",
-                    help="discrete gust: m/s, toward deg from north, start s, duration s (default none)")
+                    help="discrete gust: m/s, toward deg from north, start s, duration s")
     ap.add_argument("--speedup", type=float, default=1.0,
-                    help="pace to X times real time; 0 = as fast as possible (default 1)")
+                    help="pace to X times real time; 0 = as fast as possible")
     ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
-                    help="home, deg, deg, m (default Jezero: %(default)s)")
+                    help="home, deg, deg, m (Jezero)")
 
 
 def config_from_args(args) -> SitlConfig:
@@ -418,7 +418,10 @@ def config_from_args(args) -> SitlConfig:
 
 
 def main(argv=None) -> int:
-    ap = ArgumentParser(prog="python -m sitl.hil", description=__doc__.split("\n\n")[0])
+    import argparse
+
+    ap = ArgumentParser(prog="python -m sitl.hil", description=__doc__.split("\n\n")[0],
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_flags(ap)
     ap.add_argument("--scenario", default=None, help="fly a scenario's plant setup (default: none)")
     ap.add_argument("--start", default="ground", help="ground | hover:ALT (without --scenario; default ground)")

@@ -190,9 +190,9 @@ def build_parser() -> ArgumentParser:
     ap.add_argument("--check", default=None, help="hover: fly the built-in take-off/square/land check, exit 0 "
                     "once landed")
     ap.add_argument("--out", default=None, metavar="ADDRESS",
-                    help="telemetry destination of the GCS endpoint (default udp:127.0.0.1:14550+10N)")
+                    help="telemetry destination of the GCS endpoint (None: udp:127.0.0.1:14550+10N)")
     ap.add_argument("--log", default=None, metavar="DIR", help="flight records: DIR/flight.tlog, DIR/autopilot.npz")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (default: "
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (None: "
                     "run until interrupted or the autopilot exits)")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of peer silence = link lost")
     return ap

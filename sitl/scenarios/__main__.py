@@ -1,5 +1,6 @@
 """``python -m sitl.scenarios list`` / ``run NAME --controller baseline|nonlinear [--vehicle V] [--seed N]
-[--set NAME=VALUE ...] [--plot DIR] --json``.  User errors: one line on stderr, exit status 2."""
+[--set NAME=VALUE ...] [--plot DIR] [--feedback truth|ekf] [--shell inprocess|lockstep] --json``.
+User errors: one line on stderr, exit status 2; a failed lockstep run: exit status 1."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from .. import params as P
 from ..analysis.trim import TrimError
 from ..cliargs import ArgumentParser
 from ..jsonsafe import json_safe
+from ..launch import LaunchError
 from . import NAMES, build
 
 
@@ -31,6 +33,13 @@ def main(argv=None) -> int:
     r.add_argument("--gain", action="append", default=[], metavar="LOOP.FIELD=VALUE",
                    help="override a controller gain, e.g. rate_rp.kp=20 (see autopilot/control/gains.py)")
     r.add_argument("--log", default=None, metavar="FILE.npz", help="save the flight log (mars-gcs plot reads it)")
+    r.add_argument("--feedback", default="truth",
+                   help="truth | ekf: the core flies the true state, or the navigation filter on the sensors")
+    r.add_argument("--shell", default="inprocess",
+                   help="inprocess | lockstep: fly in this process, or through the sitl and autopilot processes "
+                        "over the HIL link at --speedup 0 (same flight for one seed)")
+    r.add_argument("--tlog", default=None, metavar="DIR",
+                   help="lockstep: keep DIR/flight.tlog and the processes' records")
     r.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.cmd == "list":
@@ -46,9 +55,13 @@ def main(argv=None) -> int:
 
         try:
             res = run_scenario(args.name, args.controller, args.vehicle, args.seed, args.set, args.plot,
-                               gain_sets=args.gain, log_path=args.log)
+                               gain_sets=args.gain, log_path=args.log, feedback=args.feedback,
+                               shell=args.shell, tlog_dir=args.tlog)
         except ScenarioError as exc:
             raise ControllerError(str(exc)) from None
+        except LaunchError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     except (ControllerError, GainError, P.ParamError, HoverModelError, TrimError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
