@@ -133,6 +133,7 @@ class NavFilter:
         self._dmeta = np.zeros(3, dtype=np.int64)
         self._out = np.zeros(K.NOUT)
         self._F = np.eye(K.NE)
+        self._T = np.zeros((K.NE, K.NE))
         self._Q = np.zeros((K.NE, K.NE))
         self._ekf = ExtendedKalmanFilter(K.NE, 1)
         self._ekf.x = np.zeros(K.NE)
@@ -331,9 +332,9 @@ class NavFilter:
             dm[1] = (dm[1] + 1) % dbuf.shape[0]
             dm[2] -= 1
             K.predict(self._xn, d, self._kc, self._noise, self._F, self._Q)
-            ekf.F = self._F
-            ekf.Q = self._Q
-            ekf.predict()
+            # covariance F P F^T + Q in numba rather than ekf.predict(): 1.6 us against filterpy's 8-17 us
+            # (measured), i.e. ~3 us per IMU sample of the 40 us budget; filterpy keeps P and the update.
+            K.propagate_covariance(ekf.P, self._F, self._Q, self._T)
             self._t_filter = int(d[0])
             if self._ground_at(d[0]):
                 g = self._gnd_acc
@@ -359,9 +360,9 @@ class NavFilter:
             K.replay_output(self._raw, self._rmeta, self._out, self._xn, self._kc, float(self._t_filter))
 
     def _gate(self, m: Measurement, gate: float) -> tuple[float, np.ndarray]:
-        S = m.H @ self._ekf.P @ m.H.T + m.R
-        ratio = float(np.max(np.abs(m.innovation) / np.sqrt(np.diag(S)))) / gate
-        return ratio, S
+        """(test ratio, sqrt of the innovation variances)."""
+        sd = np.empty(len(m.innovation))
+        return K.gate_ratio(self._ekf.P, m.H, m.R, m.innovation, gate, sd), sd
 
     def _update(self, m: Measurement) -> None:
         ekf = self._ekf
@@ -446,9 +447,9 @@ class NavFilter:
         if m is None:
             src.invalid += 1
             return
-        ratio, S = self._gate(m, p.flow_gate)
+        ratio, sf = self._gate(m, p.flow_gate)
         if self._tc.enabled:
-            if not self._tc.on_fusion(self._consistency(s, m, S, th, t0, t1), s.t_us):
+            if not self._tc.on_fusion(self._consistency(s, m, sf, th, t0, t1), s.t_us):
                 return
         if not ratio <= 1.0:
             src.reject(ratio)
@@ -456,12 +457,11 @@ class NavFilter:
         self._update(m)
         src.accept(int(t_mid), ratio)
 
-    def _consistency(self, s: FlowSample, m: Measurement, S: np.ndarray, th0: np.ndarray, t0: float,
+    def _consistency(self, s: FlowSample, m: Measurement, sf: np.ndarray, th0: np.ndarray, t0: float,
                      t1: float) -> np.ndarray:
         """Normalised residuals (3 x 5) for the capture interval shifted by -1, 0, +1 frame: flow (2)
         and pipeline gyro vs IMU (3, zero weight when the pipeline gives none)."""
         P = self.p.frame_period * 1e6
-        sf = np.sqrt(np.diag(S))
         gyro = np.array([s.gyro_x, s.gyro_y, s.gyro_z])
         use_g = bool(np.all(np.isfinite(gyro)) and np.any(gyro != 0.0))
         out = np.zeros((3, 5))

@@ -338,6 +338,53 @@ def predict(xn, d, kc, noise, F, Q):
 
 
 @njit(cache=True)
+def propagate_covariance(P, F, Q, T):
+    """P <- F P F^T + Q in place (T: 15x15 scratch).  Dense; 15^3 multiply-adds twice, ~1 us."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                f = F[i, k]
+                if f != 0.0:
+                    acc += f * P[k, j]
+            T[i, j] = acc
+    for i in range(n):
+        for j in range(i, n):
+            acc = Q[i, j]
+            for k in range(n):
+                f = F[j, k]
+                if f != 0.0:
+                    acc += T[i, k] * f
+            P[i, j] = acc
+            P[j, i] = acc
+
+
+@njit(cache=True)
+def gate_ratio(P, H, R, y, gate, sdiag):
+    """Per-axis innovation test: max_i |y_i| / sqrt(S_ii) / gate with S = H P H^T + R; sqrt(S_ii) into
+    sdiag.  > 1 means reject."""
+    m, n = H.shape
+    worst = 0.0
+    for a in range(m):
+        s = R[a, a]
+        for i in range(n):
+            hi = H[a, i]
+            if hi == 0.0:
+                continue
+            acc = 0.0
+            for j in range(n):
+                acc += P[i, j] * H[a, j]
+            s += hi * acc
+        sd = math.sqrt(s) if s > 0.0 else 1e-300
+        sdiag[a] = sd
+        r = abs(y[a]) / sd / gate
+        if not r <= worst:
+            worst = r
+    return worst
+
+
+@njit(cache=True)
 def boxplus(xn, dx):
     """xn <- xn [+] dx: additive for p, v, biases; q <- q (x) Exp(dtheta) (never a quaternion difference)."""
     for i in range(3):
