@@ -357,7 +357,7 @@ class GcsEndpoint:
         return (not t & 0b111, not t & 0b111000, not t & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 
     def _target_local(self, m: Any) -> None:
-        kind = "SET_POSITION_TARGET_LOCAL_NED"
+        kind = "POS_TARGET_LOCAL"
         use_pos, use_vel, use_yaw = self._mask(m)
         pos = (m.x, m.y, m.z) if use_pos else None
         if m.coordinate_frame == M.MAV_FRAME_LOCAL_OFFSET_NED and pos is not None:
@@ -369,7 +369,7 @@ class GcsEndpoint:
         self._guided_target(kind, pos, (m.vx, m.vy, m.vz) if use_vel else None, m.yaw if use_yaw else None)
 
     def _target_global(self, m: Any) -> None:
-        kind = "SET_POSITION_TARGET_GLOBAL_INT"
+        kind = "POS_TARGET_GLOBAL"
         use_pos, use_vel, use_yaw = self._mask(m)
         pos = None
         if use_pos:
