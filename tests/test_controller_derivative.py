@@ -1,4 +1,5 @@
-"""Issue 6 item 1: the nonlinear rate loop applies the derivative the margins tool models.
+"""Issue 6 item 1: the controllers apply what the margins tool models (nonlinear rate derivative, baseline
+attitude integral).
 
 The rate PID's derivative acts on the measured body rate (``alpha = PI_R(w_d - w) - kd s/(tau_d s + 1) w``
 in ``design/loops.py``).  The test flies the nonlinear plant in hover with a non-zero ``rate_rp.kd``, injects a
@@ -43,12 +44,12 @@ def truth(x: np.ndarray) -> VehicleState:
                         rates=x[10:13].copy())
 
 
-def flight_loop_response(gains, w: np.ndarray, channel: int = 1) -> np.ndarray:
+def flight_loop_response(gains, w: np.ndarray, channel: int = 1, controller: str = "nonlinear") -> np.ndarray:
     """L(jw) measured in flight at the plant input ``channel`` (negative-feedback convention)."""
     v, e = params.load("ingenuity")
     plant = Plant(v, e)
     x = plant.hover_state(3.0, trim_hover(v, e))
-    ctrl = make_controller("nonlinear", HoverModel.load("ingenuity"), gains)
+    ctrl = make_controller(controller, HoverModel.load("ingenuity"), gains)
     sp = Setpoint(position=np.array([0.0, 0.0, -3.0]))
     n = int(round((T_SETTLE + 2 * math.pi / W0) / DT_CTRL))
     t = np.arange(n) * DT_CTRL
@@ -137,3 +138,24 @@ def test_derivative_gain_changes_the_command_by_the_filtered_rate_difference():
     expect = al.M_cyc_inv @ np.array([model.inertia[0] * dalpha, 0.0])
     assert du[1:3] == pytest.approx(expect, rel=1e-9, abs=1e-15)
     assert du[1] < 0 and du[0] == 0.0 and du[3] == 0.0
+
+
+def test_baseline_attitude_integral_flies_as_the_margins_tool_models(setup):
+    """The baseline's roll PID integrates its angle error when ki != 0; ``design/loops.py`` used to model the
+    attitude loops as PD whatever ki said (fixed there).  Flight vs the margins tool, as above."""
+    design, truth_model = setup[0], setup[1]
+    base = default_gains("baseline")
+    gains = override_gains(base, ["roll.ki=40"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        roll = margins_report(design, "baseline", gains=gains, analysed=truth_model)["loops"]["roll"]
+    wc_pred = roll["crossover_rad_s"]
+    w = W0 * np.arange(math.floor(0.8 * wc_pred / W0), math.ceil(1.25 * wc_pred / W0) + 1)
+    L = flight_loop_response(gains, w, controller="baseline")
+    wc, ph = crossover_and_phase(w, L)
+    assert wc == pytest.approx(wc_pred, rel=TOL_CROSSOVER), (wc, wc_pred)
+    assert 180.0 + ph == pytest.approx(roll["phase_margin_deg"], abs=TOL_PHASE_DEG)
+    # the PD-only model (what the tool computed before: the same as ki = 0) misses the flight
+    Lp_0 = loop_transfer(design, "baseline", base, "roll", plant=plant_system(truth_model))
+    pred0 = np.array([complex(np.squeeze(Lp_0(1j * x))) for x in w])
+    assert np.max(np.abs(np.abs(L / pred0) - 1.0)) > 0.05

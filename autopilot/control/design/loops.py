@@ -108,8 +108,10 @@ def controller_blocks(model: HoverModel, name: str, gains) -> list:
         # roll: dr = kp (ae_in/g - phi) - kd/(tau s + 1) p ; pitch with theta_ref = -an_in/g
         for ref, sign, ang, rate, out, gg in (("ae_in", 1.0, "phi", "p", "dr", r),
                                               ("an_in", -1.0, "theta", "q", "dp", p)):
-            tfm = control.tf([[[sign * gg.kp / g0], [-gg.kp], (-_deriv_path(gg)).num[0][0]]],
-                             [[[1.0], [1.0], _deriv_path(gg).den[0][0]]])
+            pi = _pi(gg)  # (kp + ki/s) on the angle error: the controller's PID integrates it when ki != 0
+            tfm = control.tf([[(pi.num[0][0] * sign / g0).tolist(), (-pi.num[0][0]).tolist(),
+                               (-_deriv_path(gg)).num[0][0]]],
+                             [[pi.den[0][0].tolist(), pi.den[0][0].tolist(), _deriv_path(gg).den[0][0]]])
             blocks.append(_pid_ss(tfm, [ref, ang, rate], [out], f"att_{ang}"))
         # heave: dh = (kp + ki/s)(-h) + kd/(tau s+1)(-hdot), h = -d, hdot = -w
         blocks.append(_pid_ss(control.tf([[_pi(hv).num[0][0], _deriv_path(hv).num[0][0]]],
