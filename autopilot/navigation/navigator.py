@@ -120,6 +120,9 @@ class Navigator:
         self._ekf_bad_since: float | None = None
         self._ekf_healthy = True
         self._ekf_levelled = True
+        self._ekf_reasons: tuple = ()
+        self._ekf_flags = _EKF_OK_FLAGS
+        self._ekf_var = (0.0,) * 5
         self._fence_breached = False
         self._camera_off = False
         self._td_t0: float | None = None
@@ -146,7 +149,7 @@ class Navigator:
         return 1.0 + k * (float(cmd.u[0]) - u0)
 
     def _say(self, text: str, severity: int = SEV_INFO) -> None:
-        self.events.append(Event("statustext", severity=severity, text=text[:50]))
+        self.events.append(Event("statustext", severity=severity, text=text))   # the endpoint chunks > 50
 
     def _height(self) -> float:
         """Height of the estimate's CoM above its resting height (m)."""
@@ -163,21 +166,35 @@ class Navigator:
         self._camera_off = not enabled
 
     def _read_ekf(self) -> None:
-        """Estimator health from ``core.estimator.status`` (attribute or method): ``healthy`` and, when
-        present, ``levelled`` / ``aligned``.  Truth feedback: always healthy."""
+        """Estimator health from ``core.estimator.status`` (``autopilot.estimation.EstimatorStatus``:
+        ``healthy``, ``aligned`` (levelled), ``reasons``, per-source status, ``std()``).  Truth feedback (or an
+        estimator without a status): always healthy."""
         est = self._estimator()
-        if est is None:
-            self._ekf_healthy = self._ekf_levelled = True
-            return
-        st = getattr(est, "status", None)
+        st = getattr(est, "status", None) if est is not None else None
         if callable(st):
             st = st()
         if st is None:
             self._ekf_healthy = self._ekf_levelled = True
+            self._ekf_reasons, self._ekf_flags, self._ekf_var = (), _EKF_OK_FLAGS, (0.0,) * 5
             return
         self._ekf_healthy = bool(getattr(st, "healthy", True))
-        lv = getattr(st, "levelled", getattr(st, "aligned", True))
-        self._ekf_levelled = bool(lv)
+        self._ekf_levelled = bool(getattr(st, "aligned", True))
+        self._ekf_reasons = tuple(getattr(st, "reasons", ()))
+        flags = 1 if self._ekf_levelled else 0       # attitude
+        rng, flow, gnd = (getattr(st, k, None) for k in ("range", "flow", "ground"))
+        on_ground = bool(getattr(st, "on_ground", False))
+        h_ok = (flow is not None and flow.healthy) or (on_ground and gnd is not None and gnd.healthy)
+        v_ok = (rng is not None and rng.healthy) or (on_ground and gnd is not None and gnd.healthy)
+        flags |= (2 | 8) if h_ok else 0                  # horizontal velocity, relative position
+        flags |= (4 | 32 | 64) if v_ok else 0            # vertical velocity, height (abs, above ground)
+        self._ekf_flags = flags
+        try:
+            sd = st.std()
+            ep = est.p
+            self._ekf_var = (sd["vel_m_s"] / ep.vel_sd_max, getattr(flow, "test_ratio", 0.0),
+                             sd["pos_d_m"] / ep.hgt_sd_max, 0.0, getattr(rng, "test_ratio", 0.0))
+        except (AttributeError, KeyError, TypeError, ZeroDivisionError):
+            self._ekf_var = (0.0,) * 5
 
     # ================================================================ Guidance
     def update(self, t: float, est, landed: bool = False) -> GuidanceOutput:
@@ -577,7 +594,8 @@ class Navigator:
         if not self._have_est:
             return TEMP_REJECTED, "no state estimate yet"
         if not self._ekf_healthy:
-            return TEMP_REJECTED, "estimator unhealthy"
+            why = ", ".join(self._ekf_reasons)
+            return TEMP_REJECTED, "estimator unhealthy" + (f" ({why})" if why else "")
         if not self._ekf_levelled:
             return TEMP_REJECTED, "estimator not levelled yet"
         w, x, y, z = self._est_q
@@ -883,13 +901,15 @@ class Navigator:
             if self._ekf_bad_since is None:
                 self._ekf_bad_since = self.t
             if self.t - self._ekf_bad_since >= EKF_FS_DELAY and "ekf" not in self._fs_fired:
-                self._failsafe("ekf", "estimator unhealthy", FsAction(int(P.fs_ekf_action)))
+                why = ", ".join(self._ekf_reasons)
+                self._failsafe("ekf", "estimator unhealthy" + (f" ({why})" if why else ""),
+                               FsAction(int(P.fs_ekf_action)))
         else:
             self._ekf_bad_since = None
             if "ekf" in self._fs_fired:
                 self._fs_fired.discard("ekf")
                 self._say("Estimator healthy again", SEV_NOTICE)
-                if self.failsafe == "estimator unhealthy":
+                if self.failsafe.startswith("estimator unhealthy"):
                     self.failsafe = ""
         if P.fence_enable and self.flying:
             e = self._est_p
@@ -968,7 +988,7 @@ class Navigator:
             mission_seq=max(self.seq, 0), mission_count=len(self.items), mission_state=self.mission_state,
             battery_remaining_pct=bat.remaining_pct(), battery_voltage_v=bat.voltage_v,
             battery_current_a=bat.current_a, battery_consumed_wh=bat.consumed_wh,
-            ekf_healthy=healthy, ekf_flags=_EKF_OK_FLAGS if healthy else 1,
+            ekf_healthy=healthy, ekf_flags=self._ekf_flags, ekf_variances=self._ekf_var,
             sensors_present=present, sensors_enabled=present, sensors_health=health,
             prearm_ok=ok, failsafe=self.failsafe, speed_mps=self.speed,
             extra={"battery_power_w": bat.power_w, "battery_consumed_mah": bat.consumed_mah,
