@@ -71,7 +71,7 @@ class BaselineController(Controller):
         u = np.empty(4)
         sat = np.empty(4, dtype=np.bool_)
         if k.baseline_step(state.position, state.velocity, state.quaternion, state.rates, sp.position,
-                           sp.velocity, sp.acceleration, sp.yaw, dt, self._C, self._A, self._G, self._S,
+                           sp.velocity, sp.acceleration, float(sp.yaw), float(dt), self._C, self._A, self._G, self._S,
                            u, sat, self._info):
             raise ControllerError(f"baseline controller: non-finite state or setpoint, or bad dt ({dt!r})")
         return Command(u=u, saturated=sat)
