@@ -44,6 +44,7 @@ from autopilot.core import CONTROL_PERIOD_US
 from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
 
 from . import params as P
+from .analysis.trim import TrimError
 from .cliargs import ArgumentParser
 from .runner import PlantSide
 from .sensors import SensorParams, SensorSuite, split_overrides
@@ -314,8 +315,8 @@ class TlogFile:
         self.f.close()
 
 
-def run(cfg: SitlConfig, out=sys.stderr) -> int:
-    side, x0, duration, keep = build_plant_side(cfg)
+def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
+    side, x0, duration, keep = build_plant_side(cfg) if built is None else built
     port = BASE_PORT + cfg.instance
     link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home)
     tlog = None
@@ -445,13 +446,13 @@ def main(argv=None) -> int:
         cfg.scenario, cfg.start, cfg.duration = args.scenario, args.start, args.duration
         cfg.log_dir, cfg.record = args.log, args.record
         cfg.accept_timeout_s, cfg.link_timeout_s = args.accept_timeout, args.link_timeout
-        build_plant_side(cfg)   # validate the plant setup before listening (one-line errors)
-    except (P.ParamError, ValueError, OSError) as exc:
+        built = build_plant_side(cfg)   # the plant setup, checked before listening (one-line errors)
+    except (P.ParamError, ValueError, OSError, TrimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _sigterm)
     try:
-        return run(cfg)
+        return run(cfg, built=built)
     except SitlError as exc:
         print(f"error: sitl: {exc}", file=sys.stderr)
         return 1

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from . import params as P
+from .analysis.trim import TrimError
 from .cliargs import ArgumentParser
 from .hil import BASE_PORT, add_flags, config_from_args
 
@@ -118,7 +119,8 @@ def fly_lockstep(fs, controller: str, seed: int, feedback: str, sets: list[str],
     traj_file.write_text(json.dumps(fs.sc.trajectory.to_dict(fs.sc.land_at)))
     plant_rec, ap_rec = d / "plant.npz", d / "autopilot.npz"
     sitl_cmd = ["-m", "sitl.hil", "--instance", str(inst), "--scenario", fs.name, "--vehicle", fs.vehicle,
-                "--seed", str(seed), "--speedup", "0", "--record", str(plant_rec)]
+                "--seed", str(seed), "--speedup", "0", "--record", str(plant_rec), "--duration",
+                repr(float(fs.sc.duration))]
     for s in sets:
         sitl_cmd += ["--set", s]
     if keep_dir is not None:
@@ -229,7 +231,7 @@ def main(argv=None) -> int:
         port = BASE_PORT + args.instance
         if not port_free(port):
             raise P.ParamError(f"tcp:127.0.0.1:{port} is in use (another instance?): choose another --instance")
-    except (P.ParamError, ValueError, OSError) as exc:
+    except (P.ParamError, ValueError, OSError, TrimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     sitl_cmd = ["-m", "sitl.hil", "--instance", str(args.instance), "--vehicle", args.vehicle, "--seed",
