@@ -3,6 +3,7 @@ metrics in the thesis's terms (and the estimate's, with ``feedback="ekf"``), plo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,7 +119,9 @@ class FlightSetup:
     values: dict               # the parameter overrides applied (scenario defaults + --set)
 
 
-def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None = None) -> FlightSetup:
+def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None = None,
+                   duration: float | None = None) -> FlightSetup:
+    """The scenario's plant setup; ``duration`` (s) cuts the flight short (None: the scenario's own)."""
     if name not in NAMES:
         raise ScenarioError(f"unknown scenario {name!r}: choose one of {', '.join(NAMES)}")
     v0, e0 = P.preset(vehicle)
@@ -130,6 +133,10 @@ def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None
     plant = Plant(v, e)
     rest = plant.resting_state()[2]
     sc = build(name, rest)  # references start from (and land at) the resting height of the plant flown
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise ScenarioError(f"duration must be > 0 s, got {duration!r}")
+        sc = dataclasses.replace(sc, duration=float(duration))
     if sc.start == "hover":
         tr = trim_hover(v, e)
         x0 = plant.hover_state(sc.start_altitude, tr)
@@ -187,7 +194,7 @@ def est_metrics(log) -> dict:
 def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingenuity", seed: int = 0,
                  sets: list[str] | None = None, plot_dir: str | None = None, gains=None,
                  gain_sets: list[str] | None = None, log_path: str | None = None, feedback: str = "truth",
-                 shell: str = "inprocess", tlog_dir: str | None = None) -> dict:
+                 shell: str = "inprocess", tlog_dir: str | None = None, duration: float | None = None) -> dict:
     """Fly a scenario.  ``feedback`` truth|ekf (ekf: the sensors and the navigation filter in the loop);
     ``shell`` inprocess|lockstep (lockstep: through the sitl and autopilot processes over the HIL link at
     --speedup 0, same flight bit for bit; ``tlog_dir`` keeps its logs)."""
@@ -195,7 +202,7 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         raise ScenarioError(f"unknown feedback {feedback!r}: choose one of {', '.join(FEEDBACKS)}")
     if shell not in SHELLS:
         raise ScenarioError(f"unknown shell {shell!r}: choose one of {', '.join(SHELLS)}")
-    fs = scenario_setup(name, vehicle, sets)
+    fs = scenario_setup(name, vehicle, sets, duration)
     v, e, sc, rest, values = fs.v, fs.e, fs.sc, fs.rest, fs.values
     model = HoverModel.load(vehicle)
     base = default_gains(controller, vehicle) if gains is None else gains
