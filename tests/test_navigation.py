@@ -222,6 +222,9 @@ def test_seq0_rule_home_entry_skipped_airborne_first_waypoint_kept():
     assert not M.is_home_item(item(0, 16, frame=3, h=2.5), HOME, p)       # MAVSDK first waypoint
     assert not M.is_home_item(item(1, 16, frame=0, h=0.0), HOME, p)       # only seq 0
     assert not M.is_home_item(item(0, 22, h=0.0), HOME, p)
+    wpl_home = MissionItem(0, 0, 16, current=1, x=item(0, 16).x, y=item(0, 16).y, z=0.0)   # alt 0: 2569 m up
+    assert M.is_home_item(wpl_home, HOME, p) and M.validate_item(wpl_home, HOME, p).code == 0
+    assert not M.is_home_item(MissionItem(0, 6, 16, current=1, z=2.0), HOME, p)           # MAVSDK's first
     nav, _ = make()
     nav.set_mission([item(0, 16, frame=0, h=0.0), item(1, 22), MissionItem(2, 3, 21)])
     assert nav.status().mission_seq == 1

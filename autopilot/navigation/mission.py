@@ -11,7 +11,9 @@ centre of mass above home's ground (NED z = -height).
 Seq 0 (the rule, ``is_home_item``): MAVProxy and QGC WPL files put home at seq 0 as a NAV_WAYPOINT, and
 ArduPilot always skips seq 0; MAVSDK's first waypoint is seq 0 and must be flown.  Here seq 0 is skipped only
 if it is a NAV_WAYPOINT whose height above home is below ``MIS_HOME_H`` (1 m): a ground-level waypoint is never
-something to fly to (MAVSDK waypoints are airborne), and a home entry is always at ground level.
+something to fly to (MAVSDK waypoints are airborne), and a home entry is at ground level; or if it carries the
+WPL home line's signature (absolute-altitude frame 0/5 with current = 1: a file written for a home at another
+altitude still loads; MAVSDK uses frame 6).  A home entry's altitude is not checked against the fence.
 """
 
 from __future__ import annotations
@@ -80,8 +82,11 @@ def item_height(item: MissionItem, home: Home) -> float:
 
 def is_home_item(item: MissionItem, home: Home, params) -> bool:
     """Seq 0 is the home entry of a WPL/QGC file (skipped in AUTO): see the module docstring."""
-    return (item.seq == 0 and item.command == NAV_WAYPOINT and _fin(item.z)
-            and (item.frame in GLOBAL_FRAMES or item.frame == LOCAL_NED)
+    if item.seq != 0 or item.command != NAV_WAYPOINT:
+        return False
+    if item.frame in GLOBAL_ABS and item.current == 1:
+        return True          # the WPL home line's signature ("0 1 0 16 ..."), whatever altitude it carries
+    return (_fin(item.z) and (item.frame in GLOBAL_FRAMES or item.frame == LOCAL_NED)
             and item_height(item, home) < params.home_item_height)
 
 

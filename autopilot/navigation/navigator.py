@@ -647,9 +647,7 @@ class Navigator:
         self.flying = False
         self.tasks.clear()
         self._yaw_move = None
-        self.ref_v = ZERO
-        if self._camera_off:
-            self._set_camera(True)
+        self.ref_v = ZERO      # the camera stays off after a landing until the next takeoff's spin-up
         if self._auto_running:
             nxt = self.seq + 1 if self._item_active is not None else self.seq
             self._item_active = None
