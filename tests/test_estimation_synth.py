@@ -85,7 +85,7 @@ def _smooth(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
     return s * s * s * (10 - 15 * s + 6 * s * s)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Trajectory:
     """Waypoints (NED, centre of mass) with arrival times; minimum-jerk between them, rest at each."""
 
@@ -166,7 +166,7 @@ class Trajectory:
 
 
 # ----------------------------------------------------------------------------------- sensors
-@dataclass
+@dataclass(frozen=True)
 class SensorSpec:
     imu_rate: float = 500.0
     gyro_noise: float = 0.007 * DEG          # rad/s/rtHz (data)
@@ -230,8 +230,9 @@ def make_stream(traj: Trajectory | None = None, spec: SensorSpec | None = None, 
     gyro = gyro.astype(np.float32).astype(float)
     accel = accel.astype(np.float32).astype(float)
     events: list[tuple[int, int, object]] = []
+    gl, al, tl = gyro.tolist(), accel.tolist(), t_us.tolist()
     for i in range(n):
-        events.append((int(t_us[i]), 0, ImuSample(int(t_us[i]), tuple(gyro[i]), tuple(accel[i]))))
+        events.append((tl[i], 0, ImuSample(tl[i], tuple(gl[i]), tuple(al[i]))))
     # --- rangefinder
     r_dt = int(round(1e6 / spec.range_rate))
     rt_us = np.arange(r_dt, int(traj.end * 1e6), r_dt)
@@ -251,35 +252,34 @@ def make_stream(traj: Trajectory | None = None, spec: SensorSpec | None = None, 
     ft_us = np.array([int(round(j * 1e6 / spec.frame_rate)) for j in range(nf + 1)])
     sub = 12
     lost_j = None if spec.flight6_at is None else int(spec.flight6_at * spec.frame_rate)
+    ta, tb = ft_us[:-1] * 1e-6, ft_us[1:] * 1e-6                        # frame j = 1..nf (index j-1)
+    Tf = tb - ta
+    ts = ta[:, None] + (np.arange(sub) + 0.5)[None, :] * (Tf / sub)[:, None]
+    ps, vs, _ = traj.kin(ts)
+    Rs = quat_to_dcm(traj.quat(ts))
+    om = traj.rates(ts)
+    vb = np.einsum("fsji,fsj->fsi", Rs, vs)
+    dist = (0.0 - ps[..., 2]) / Rs[..., 2, 2]
+    th = om.sum(axis=1) * (Tf / sub)[:, None]
+    fx = (om[..., 0] - vb[..., 1] / dist).sum(axis=1) * Tf / sub + rng.normal(0, 1, nf) * spec.flow_noise * Tf * k
+    fy = (om[..., 1] + vb[..., 0] / dist).sum(axis=1) * Tf / sub + rng.normal(0, 1, nf) * spec.flow_noise * Tf * k
+    gyr = th + rng.normal(0, spec.pipeline_gyro_noise, th.shape) * k
+    hgt = dist.mean(axis=1)
     for j in range(1, nf + 1):
-        ta, tb = ft_us[j - 1] * 1e-6, ft_us[j] * 1e-6
-        if spec.camera_outage and spec.camera_outage[0] <= tb < spec.camera_outage[1]:
+        i = j - 1
+        if spec.camera_outage and spec.camera_outage[0] <= tb[i] < spec.camera_outage[1]:
             continue
         if lost_j is not None and j == lost_j:
             continue
-        T = tb - ta
-        ts = ta + (np.arange(sub) + 0.5) * T / sub
-        ps, vs, _ = traj.kin(ts)
-        qs = traj.quat(ts)
-        Rs = quat_to_dcm(qs)
-        om = traj.rates(ts)
-        vb = np.einsum("nji,nj->ni", Rs, vs)
-        dist = (0.0 - ps[:, 2]) / Rs[:, 2, 2]
-        rate_x = om[:, 0] - vb[:, 1] / dist
-        rate_y = om[:, 1] + vb[:, 0] / dist
-        th = om.sum(axis=0) * T / sub
-        fx = rate_x.sum() * T / sub + rng.normal(0, spec.flow_noise * T) * k
-        fy = rate_y.sum() * T / sub + rng.normal(0, spec.flow_noise * T) * k
-        gx, gy, gz = th + rng.normal(0, spec.pipeline_gyro_noise, 3) * k
         stamp = int(ft_us[j])
         arrival = stamp + int(spec.flow_latency * 1e6)
         if lost_j is not None and j > lost_j:
             stamp = int(ft_us[j + spec.flight6_shift]) if 0 <= j + spec.flight6_shift <= nf else stamp
             if spec.flight6_arrival_follows:
                 arrival = stamp + int(spec.flow_latency * 1e6)
-        hgt = float(np.mean(dist))
-        events.append((arrival, 2, FlowSample(stamp, int(ft_us[j] - ft_us[j - 1]), _f32(fx), _f32(fy),
-                                              _f32(gx), _f32(gy), _f32(gz), 255, _f32(hgt))))
+        events.append((arrival, 2, FlowSample(stamp, int(ft_us[j] - ft_us[j - 1]), _f32(fx[i]), _f32(fy[i]),
+                                              _f32(gyr[i, 0]), _f32(gyr[i, 1]), _f32(gyr[i, 2]), 255,
+                                              _f32(hgt[i]))))
     # --- inclinometer
     tt_dt = int(round(1e6 / spec.tilt_rate))
     tt_us = np.arange(tt_dt, int(traj.end * 1e6), tt_dt)

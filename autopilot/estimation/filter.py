@@ -38,7 +38,7 @@ from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from . import kernels as K
 from .aiding import Measurement, flow, leveling, stationary, tilt
 from .aiding import range as rng
-from .health import EstimatorStatus, ImuStatus, SourceCounters
+from .health import SOURCES, EstimatorStatus, ImuStatus, SourceCounters
 from .params import EkfParams
 from .timecheck import CameraTimeCheck
 
@@ -143,7 +143,7 @@ class NavFilter:
         self._t_now = self._t0
         self._t_filter = self._t0
         self._t_aligned = self._t0
-        self._src = {name: SourceCounters() for name in ("range", "flow", "tilt", "ground")}
+        self._src = {name: SourceCounters() for name in SOURCES}
         self._imu_n = self._imu_irregular = self._imu_dropped = 0
         self._tc = CameraTimeCheck(self.p, self._time_checks)
         self._align_n = 0
@@ -384,16 +384,24 @@ class NavFilter:
         return True
 
     def _fuse_ground(self, d: np.ndarray) -> None:
+        """Zero velocity / zero rate ("ground") and accelerometer leveling ("level") on interval means."""
         src = self._src["ground"]
         src.samples += 1
         dt = d[1]
-        ml = leveling.model(self._xn, d[5:8] / dt, self._lvl_cfg)
-        ms = stationary.model(self._xn, d[2:5] / dt, self._st_cfg)
-        H = np.vstack((ml.H, ms.H))
-        R = np.zeros((9, 9))
-        R[0:3, 0:3] = ml.R
-        R[3:9, 3:9] = ms.R
-        self._fuse(src, Measurement(np.concatenate((ml.innovation, ms.innovation)), H, R), self.p.gnd_gate, d[0])
+        if not self._fuse(src, stationary.model(self._xn, d[2:5] / dt, self._st_cfg), self.p.gnd_gate, d[0]) \
+                and src.consecutive >= self.p.rej_max:
+            # told "on the ground" but the velocity estimate disagrees persistently (landed on a drifted
+            # estimate): the flight software knows better -- reset the velocity to rest
+            self._xn[3:6] = 0.0
+            P = self._ekf.P
+            P[3:6, :] = 0.0
+            P[:, 3:6] = 0.0
+            P[3:6, 3:6] = np.eye(3) * self.p.zvel_noise ** 2
+            src.resets += 1
+            src.consecutive = 0
+        lvl = self._src["level"]
+        lvl.samples += 1
+        self._fuse(lvl, leveling.model(self._xn, d[5:8] / dt, self._lvl_cfg), self.p.gnd_gate, d[0])
 
     def _fuse_range(self, s: RangeSample) -> None:
         src = self._src["range"]
@@ -506,8 +514,10 @@ class NavFilter:
         gnd_req = on_ground
         rng_ok = src["range"].healthy(t, since, p.rng_timeout, p.rej_max)
         flow_ok = src["flow"].healthy(t, since, p.flow_timeout, p.rej_max) and not self._tc.fault
-        gnd_ok = src["ground"].healthy(t, since, p.gnd_timeout, p.rej_max)
+        since_gnd = max([since] + [tt for tt, f in self._ground_log if f and tt <= t])
+        gnd_ok = src["ground"].healthy(t, since_gnd, p.gnd_timeout, p.rej_max)
         tilt_ok = src["tilt"].healthy(t, since, 1.0, p.rej_max)
+        lvl_ok = src["level"].healthy(t, since_gnd, p.gnd_timeout, p.rej_max)
         if not self._aligned:
             reasons.append("aligning")
         if not (np.all(np.isfinite(self._xn)) and np.all(np.isfinite(diag)) and np.all(diag >= 0.0)):
@@ -518,6 +528,8 @@ class NavFilter:
             reasons.append("flow")
         if gnd_req and not gnd_ok:
             reasons.append("ground")
+        if gnd_req and not lvl_ok:
+            reasons.append("level")
         if self._tc.fault:
             reasons.append("camera_time")
         sd = np.sqrt(np.maximum(diag, 0.0))
@@ -531,7 +543,7 @@ class NavFilter:
             t_us=int(self._t_now), aligned=self._aligned, on_ground=self._on_ground,
             camera_enabled=self._camera, healthy=not reasons, reasons=tuple(reasons),
             range=src["range"].snapshot(rng_ok, rng_req), flow=src["flow"].snapshot(flow_ok, flow_req),
-            tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req),
+            tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req), level=src["level"].snapshot(lvl_ok, gnd_req),
             time_checks=self._tc.snapshot(),
             imu=ImuStatus(self._imu_n, self._imu_irregular, self._imu_dropped),
             cov_diag=diag, filter_t_us=int(t))

@@ -8,7 +8,7 @@ import numpy as np
 
 from .timecheck import TimeCheckStatus
 
-SOURCES = ("range", "flow", "tilt", "ground")
+SOURCES = ("range", "flow", "tilt", "ground", "level")
 
 
 class SourceStatus(NamedTuple):
@@ -40,7 +40,8 @@ class EstimatorStatus(NamedTuple):
     range: SourceStatus
     flow: SourceStatus
     tilt: SourceStatus
-    ground: SourceStatus
+    ground: SourceStatus         # zero velocity / zero rate on the ground
+    level: SourceStatus          # accelerometer leveling on the ground
     time_checks: TimeCheckStatus
     imu: ImuStatus
     cov_diag: np.ndarray         # (15,) error-state variances: dp, dv, dtheta, dbg, dba (SI)
@@ -82,7 +83,7 @@ class SourceCounters:
         self.ratio = ratio
 
     def healthy(self, t_us: int, since_us: int, timeout_s: float, rej_max: float) -> bool:
-        last = self.last_fused_us if self.last_fused_us >= 0 else since_us
+        last = max(self.last_fused_us, since_us)      # a source newly required gets its timeout to start
         return (t_us - last) <= timeout_s * 1e6 and self.consecutive < rej_max
 
     def snapshot(self, healthy: bool, required: bool) -> SourceStatus:

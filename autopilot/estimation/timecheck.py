@@ -136,7 +136,8 @@ class CameraTimeCheck:
             return True
         if self.fault:
             self.failures += 1
-            self.imu_mismatch += 1
+            if self.fault_reason == "imu_mismatch":
+                self.imu_mismatch += 1
             return False
         if self._offset is None:
             self._offset = resid[1].copy()
