@@ -227,7 +227,19 @@ class ParamStore:
         self._listeners.append(callback)
 
     def check(self, name: str, value: float) -> str:
-        """Why ``value`` is refused for ``name`` ("" when acceptable)."""
+        """Why ``value`` is refused for ``name`` ("" when acceptable), the component's own validation of the
+        value with the other current values included."""
+        reason = self._check_range(name, value)
+        if reason:
+            return reason
+        i = self._index[name]
+        try:
+            self._build(self._specs[i].component, {i: float(value)})
+        except (ValueError, TypeError) as exc:
+            return f"{name}={value:g} refused: {exc}"
+        return ""
+
+    def _check_range(self, name: str, value: float) -> str:
         try:
             i = self.index(name)
         except ParamError as exc:
@@ -239,10 +251,6 @@ class ParamStore:
             return f"{name}={value:g} outside [{s.lo:g}, {s.hi:g}] {s.units}".rstrip()
         if s.integer and value != round(value):
             return f"{name}={value:g}: must be an integer"
-        try:
-            self._build(s.component, {i: float(value)})
-        except (ValueError, TypeError) as exc:
-            return f"{name}={value:g} refused: {exc}"
         return ""
 
     def set(self, name: str, value: float, save: bool = True) -> Change:
@@ -314,7 +322,7 @@ class ParamStore:
                 raise ParamFileError(f"{path}:{lineno}: {name}: {text_value!r} is not a number") from None
             if name not in self._index:
                 raise ParamFileError(f"{path}:{lineno}: unknown parameter {name!r}")
-            reason = self.check(name, value)
+            reason = self._check_range(name, value)
             if reason:
                 raise ParamFileError(f"{path}:{lineno}: {reason}")
             pending[name] = value
@@ -328,12 +336,27 @@ class ParamStore:
                 self._build(key, override)
             except (ValueError, TypeError) as exc:
                 raise ParamFileError(f"{path}: values refused by {key}: {exc}") from None
-        n = 0
+        # apply together (one at a time could pass through a combination a component refuses), then tell
+        old = list(self._values)
+        changed = []
         for name, value in pending.items():
-            if self.set(name, value, save=False).ok:
-                n += 1
+            i = self._index[name]
+            v = float(round(value)) if self._specs[i].integer else float(value)
+            if v != self._values[i]:
+                self._values[i] = v
+                changed.append(i)
+        try:
+            for i in changed:
+                for cb in self._listeners:
+                    cb(self._specs[i], self._values[i])
+        except ValueError as exc:
+            self._values = old
+            for i in changed:
+                for cb in self._listeners:
+                    cb(self._specs[i], old[i])
+            raise ParamFileError(f"{path}: {self._specs[i].name} refused: {exc}") from None
         self.path = path
-        return n
+        return len(pending)
 
 
 def _replace_paths(obj: Any, changes: dict[tuple[str, ...], float]) -> Any:

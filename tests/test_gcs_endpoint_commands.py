@@ -367,3 +367,64 @@ def test_sim_time_does_not_matter_at_speedup_one_either(rig):
         rig.clock.t += 100 * STEP_US / 1e6
         rig.step(100)
     assert rig.nav.link_calls == [False, True]
+
+
+# ---- construction and robustness -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("text,match", [
+    ("udp:10.0.0.1:14550", "only 127.0.0.1"),
+    ("tcp:127.0.0.1:5760", "expected udp"),
+    ("udp:127.0.0.1:port", "is not a number"),
+    ("udp:127.0.0.1:70000", "out of range"),
+    ("127.0.0.1:14550", "expected udp"),
+])
+def test_bad_out_address_is_a_clear_error(text, match):
+    from test_gcs_endpoint_harness import FakeNav, gcs_store
+
+    from autopilot.gcs import AddressError, GcsEndpoint
+    with pytest.raises(AddressError, match=match):
+        GcsEndpoint(FakeNav(), gcs_store(), out=text)
+
+
+def test_udpin_address_answers_whoever_talks():
+    import os
+
+    from test_gcs_endpoint_harness import FakeNav, gcs_store
+
+    from autopilot.gcs import GcsEndpoint
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+    ep = GcsEndpoint(FakeNav(), gcs_store(), out="udpin:127.0.0.1:0")
+    port = ep.local_address[1]
+    client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+    try:
+        client.mav.command_long_send(1, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = None
+        for k in range(200):
+            ep.service((k + 1) * STEP_US)
+            ack = client.recv_match(type="COMMAND_ACK", blocking=False) or ack
+        assert ack is not None and ack.result == 0
+    finally:
+        ep.close()
+        client.close()
+
+
+def test_sysid_comes_from_the_parameter_table():
+    from test_gcs_endpoint_harness import gcs_store
+    store = gcs_store()
+    store.set("SYSID_THISMAV", 7)
+    with Rig(store=store) as rig:
+        hb = rig.wait("HEARTBEAT")
+        assert hb.get_srcSystem() == 7
+        assert rig.command(M.MAV_CMD_NAV_LAND, target=1) == []
+        assert results(rig.command(M.MAV_CMD_NAV_LAND, target=7)) == [0]
+
+
+def test_a_navigator_exception_still_gets_one_failed_ack_and_the_link_lives(rig):
+    def boom(mode):
+        raise RuntimeError("navigator bug")
+    rig.nav.set_mode = boom
+    acks = rig.command(M.MAV_CMD_DO_SET_MODE, 1, 4)
+    assert results(acks) == [4]
+    assert any("internal error" in m.text for m in rig.received if m.get_type() == "STATUSTEXT")
+    assert results(rig.command(M.MAV_CMD_NAV_LAND)) == [0]

@@ -125,6 +125,18 @@ def test_save_and_load_round_trip(tmp_path):
     assert s2.get("WID_SPEED") == 4.25 and s2.instance("widget").speed == 4.25
 
 
+def test_load_applies_values_together(tmp_path):
+    """speed 0.3 with the old radius 0.5 is refused by Widget; with the new radius 0.2 it is fine."""
+    path = tmp_path / "both.parm"
+    path.write_text("WID_SPEED,0.3\nWID_RADIUS,0.2\n")
+    s = widget_store()
+    told = []
+    s.on_change(lambda spec, v: told.append(spec.name))
+    assert s.load(path) == 2
+    assert s.instance("widget") == Widget(speed=0.3, radius=0.2)
+    assert sorted(told) == ["WID_RADIUS", "WID_SPEED"]
+
+
 def test_load_accepts_mavproxy_whitespace_format(tmp_path):
     path = tmp_path / "mav.parm"
     path.write_text("# saved by MAVProxy\nWID_SPEED       5.5\nWID_COUNT 7  # comment\n\n")
