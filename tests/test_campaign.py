@@ -317,3 +317,23 @@ def test_summary_percentiles_over_successful_runs():
     s = summarize(recs)
     assert s["a"] == {"p50": 49.5, "p95": float(np.percentile(np.arange(100.0), 95)), "max": 99.0}
     assert s["s"]["p50"] == 1.0 and s["s"]["max"] == math.inf
+
+
+def test_dask_scheduler_address_gives_the_local_pool_records(failing, tmp_path):
+    import logging
+
+    from distributed import LocalCluster
+
+    path, _, res = failing
+    with LocalCluster(n_workers=1, processes=True, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        got = run_campaign(load_campaign(path), tmp_path / "d", scheduler=cluster.scheduler_address,
+                           progress=False, plots=False)
+    assert json.dumps(got["runs"]) == json.dumps(res["runs"])
+
+
+def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
+    assert main([write(tmp_path, FAILING), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: cannot connect to the Dask scheduler tcp://127.0.0.1:9") and err.count("\n") == 1

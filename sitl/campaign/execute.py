@@ -59,9 +59,10 @@ class Engine:
             return f"Dask LocalCluster, {self.workers} worker process(es)"
         return f"Dask scheduler {self.address}"
 
-    def run(self, jobs: list[RunJob]) -> Iterator[dict]:
+    def run(self, jobs: list[RunJob]) -> Iterator[dict | None]:
+        """Records as the runs finish; first a ``None`` once the engine is up (workers started or connected)."""
         if not jobs:
-            return iter(())
+            return iter((None,))
         if self.kind == "local":
             return _local(jobs, self.workers)
         return _dask(jobs, self)
@@ -81,9 +82,13 @@ def _local(jobs: list[RunJob], workers: int) -> Iterator[dict]:
     ctx = multiprocessing.get_context("spawn")
     attempts = {j.index: 0 for j in jobs}
     todo = list(jobs)
+    first = True
     while todo:
         pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
         try:
+            if first:
+                first = False
+                yield None
             pending = {pool.submit(fly, j): j for j in todo}
             for j in todo:
                 attempts[j.index] += 1
@@ -113,8 +118,11 @@ def _dask(jobs: list[RunJob], eng: Engine) -> Iterator[dict]:
         raise CampaignError(f"--scheduler needs dask distributed: {exc}") from None
     tag = uuid.uuid4().hex[:8]
     if eng.kind == "dask-local":
-        cluster = LocalCluster(n_workers=eng.workers, processes=True, threads_per_worker=1, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
+        try:
+            cluster = LocalCluster(n_workers=eng.workers, processes=True, threads_per_worker=1, host="127.0.0.1",
+                                   dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR)
+        except (OSError, RuntimeError, TimeoutError) as exc:
+            raise CampaignError(f"cannot start a Dask LocalCluster: {exc}") from None
         try:
             client = Client(cluster)
         except BaseException:
@@ -123,10 +131,12 @@ def _dask(jobs: list[RunJob], eng: Engine) -> Iterator[dict]:
     else:
         cluster = None
         try:
-            client = Client(eng.address, timeout="10s")
+            client = Client(eng.address, timeout="5s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise CampaignError(f"cannot connect to the Dask scheduler {eng.address}: {exc}") from None
+    futs: dict = {}
     try:
+        yield None
         futs = {client.submit(fly, j, key=f"mars-sitl-run-{tag}-{j.index}", pure=False): j for j in jobs}
         for f in as_completed(list(futs)):
             job = futs.pop(f)

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .results import ResultsDir, is_failure
+from .results import ResultsDir, is_failure, is_number
 from .spec import Campaign
 from .targets import headline
 
@@ -48,8 +48,8 @@ def plot_campaign(campaign: Campaign, records: list[dict], store: ResultsDir) ->
 
     for t in headline(campaign.scenario):
         vals = [r["metrics"].get(t.metric) for r in ok]
-        vals = [v for v in vals if isinstance(v, float)]
-        if not vals and not any(isinstance(r["metrics"].get(t.metric), float) for r in bad):
+        vals = [float(v) for v in vals if is_number(v)]
+        if not vals and not any(is_number(r["metrics"].get(t.metric)) for r in bad):
             continue
         finite = np.array([v for v in vals if math.isfinite(v)])
         n_inf = sum(1 for v in vals if not math.isfinite(v))
@@ -75,7 +75,7 @@ def plot_campaign(campaign: Campaign, records: list[dict], store: ResultsDir) ->
             for group, style in ((ok, dict(c="tab:blue", marker="o", s=12, label="ok")),
                                  (bad, dict(c="red", marker="x", s=20, label="failed"))):
                 pts = [(r["values"][p], r["metrics"].get(t.metric)) for r in group]
-                pts = [(x, y) for x, y in pts if isinstance(y, float) and math.isfinite(y)]
+                pts = [(x, float(y)) for x, y in pts if is_number(y) and math.isfinite(y)]
                 if pts:
                     xs, ys = zip(*pts, strict=True)
                     ax.scatter(xs, ys, **style)

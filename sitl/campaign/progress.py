@@ -17,15 +17,23 @@ def _hms(s: float) -> str:
 
 class Progress:
     def __init__(self, total: int, done: int = 0, failed: int = 0, stream=None, enabled: bool = True,
-                 every_s: float = 10.0, width: int = 24):
+                 every_s: float = 10.0, width: int = 24, show: bool = True):
         self.total, self.done, self.failed = total, done, failed
         self.start_done = done
         self.stream = sys.stderr if stream is None else stream
         self.enabled = enabled
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s, self.width = every_s, width
-        self.t0 = time.monotonic()
         self._last = -1e9
+        self.t0 = time.monotonic()
+        self.started = False
+        if show:
+            self.start()
+
+    def start(self) -> None:
+        """Start the clock (rate and time left count from here) and draw the bar."""
+        self.t0 = time.monotonic()
+        self.started = True
         self.show(force=True)
 
     def line(self) -> str:
@@ -52,11 +60,13 @@ class Progress:
             self._last = now
 
     def update(self, failed: bool) -> None:
+        if not self.started:
+            self.start()
         self.done += 1
         self.failed += int(failed)
         self.show(force=self.done == self.total)
 
     def close(self) -> None:
-        if self.enabled and self.tty:
+        if self.enabled and self.tty and self.started:
             self.stream.write("\n")
             self.stream.flush()

@@ -163,9 +163,13 @@ def _cell(v):
     return v
 
 
+def is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
 def numeric_series(records: list[dict], metric: str) -> np.ndarray:
     vals = [r["metrics"].get(metric) for r in records]
-    return np.array([float(v) for v in vals if v is not None and not isinstance(v, bool)], dtype=float)
+    return np.array([float(v) for v in vals if is_number(v)], dtype=float)
 
 
 def percentiles(x: np.ndarray) -> dict:
@@ -183,7 +187,7 @@ def summarize(records: list[dict]) -> dict:
     metrics: list[str] = []
     for r in ok:
         for k, v in r["metrics"].items():
-            if k not in metrics and v is not None and not isinstance(v, bool):
+            if k not in metrics and is_number(v):
                 metrics.append(k)
     out = {}
     for k in metrics:
@@ -199,7 +203,7 @@ def target_report(campaign: Campaign, records: list[dict]) -> dict:
     out = {}
     n = len(records)
     for t in headline(campaign.scenario):
-        met = sum(1 for r in records if not is_failure(r) and isinstance(r["metrics"].get(t.metric), float)
+        met = sum(1 for r in records if not is_failure(r) and is_number(r["metrics"].get(t.metric))
                   and r["metrics"][t.metric] <= t.limit)
         out[t.metric] = {"limit": t.limit, "units": t.units, "source": t.source,
                          "met_fraction": met / n if n else None}

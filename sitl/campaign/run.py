@@ -46,11 +46,15 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     done = store.finished()
     resumed = len(done)
     todo = [i for i in range(campaign.runs) if i not in done]
-    bar = Progress(campaign.runs, len(done), sum(is_failure(r) for r in done.values()), enabled=progress)
+    bar = Progress(campaign.runs, len(done), sum(is_failure(r) for r in done.values()), enabled=progress,
+                   show=False)
     records = dict(done)
     interrupted = False
     try:
         for rec in eng.run(jobs_for(campaign, todo)):
+            if rec is None:  # the engine is up
+                bar.start()
+                continue
             rec = store.write(rec)
             records[rec["index"]] = rec
             bar.update(is_failure(rec))

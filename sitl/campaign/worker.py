@@ -48,8 +48,8 @@ def flat_metrics(res: dict) -> dict:
 
 
 def _num(v):
-    if isinstance(v, bool) or v is None:
-        return v
+    if isinstance(v, bool | int) or v is None:
+        return v  # bool and int stay what they are (flags, counts)
     return float(v)
 
 
