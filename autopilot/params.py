@@ -226,6 +226,21 @@ class ParamStore:
         raising ``ValueError`` (the value is then restored and the earlier callbacks told so)."""
         self._listeners.append(callback)
 
+    def bind(self, key: str, apply: Callable[[Any], None]) -> None:
+        """Call ``apply(instance)`` with the component's rebuilt dataclass whenever one of its parameters
+        changes (e.g. ``store.bind("nav", navigator.set_params)``); ``apply`` raising ``ValueError`` or
+        ``TypeError`` refuses the change."""
+        if key not in self._components:
+            raise ParamError(f"unknown component {key!r} (known: {', '.join(self._components)})")
+
+        def listener(spec: ParamSpec, value: float) -> None:
+            if spec.component == key:
+                try:
+                    apply(self.instance(key))
+                except TypeError as exc:
+                    raise ValueError(str(exc)) from None
+        self.on_change(listener)
+
     def check(self, name: str, value: float) -> str:
         """Why ``value`` is refused for ``name`` ("" when acceptable), the component's own validation of the
         value with the other current values included."""

@@ -291,3 +291,21 @@ def test_validate_receives_items_as_mission_items(rig):
     upload(rig, MISSION[:2])
     assert [type(i) for i in seen_items] == [MissionItem, MissionItem]
     assert seen_items[1].command == 22 and seen_items[1].z == 3.0 and seen_items[1].frame == 3
+
+
+def test_upload_and_refusal_with_the_real_navigator():
+    """The same protocol against autopilot.navigation's Navigator (its own validation), no flight."""
+    import types
+    nav_mod = pytest.importorskip("autopilot.navigation.navigator")
+    nav = nav_mod.Navigator(types.SimpleNamespace(), home=HOME)
+    with Rig(nav=nav) as rig:
+        seen = upload(rig, MISSION)
+        assert acks(seen) == [(0, 0)]
+        old = nav.mission(0)
+        assert [i.command for i in old] == [16, 22, 16, 16, 16, 21]
+        bad = [dict(it) for it in MISSION]
+        bad[2]["command"] = 31000                       # not a command the executor knows
+        seen = upload(rig, bad)
+        assert acks(seen)[0][0] != 0 and nav.mission(0) == old
+        rig.mav.mission_request_list_send(1, 1, 0)
+        assert rig.wait("MISSION_COUNT").count == 6

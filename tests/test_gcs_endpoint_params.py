@@ -242,3 +242,22 @@ def test_param_set_float32_value_at_the_range_edge_is_accepted(rig):
 def test_param_set_for_another_vehicle_is_ignored(rig):
     rig.mav.param_set_send(7, 1, b"WID_SPEED", 3.0, M.MAV_PARAM_TYPE_REAL32)
     assert values(rig.step(3)) == [] and rig.store.get("WID_SPEED") == 2.0
+
+
+def test_bind_hands_the_rebuilt_component_to_its_owner():
+    s = widget_store()
+    got = []
+    s.bind("widget", got.append)
+
+    def picky(w: Widget) -> None:
+        if w.count == 9:
+            raise ValueError("the widget cannot count to 9")
+    s.bind("widget", picky)
+    assert s.set("WID_SPEED", 3.0, save=False).ok
+    assert got == [Widget(speed=3.0)]
+    assert s.set("SR_ATT_HZ", 5.0, save=False).ok and len(got) == 1         # another component
+    r = s.set("WID_COUNT", 9, save=False)
+    assert not r.ok and "count to 9" in r.reason and s.get("WID_COUNT") == 3
+    assert got[-1] == Widget(speed=3.0)                                     # told of the restore
+    with pytest.raises(ParamError, match="unknown component"):
+        s.bind("nope", got.append)
