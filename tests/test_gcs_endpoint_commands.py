@@ -428,3 +428,19 @@ def test_a_navigator_exception_still_gets_one_failed_ack_and_the_link_lives(rig)
     assert results(acks) == [4]
     assert any("internal error" in m.text for m in rig.received if m.get_type() == "STATUSTEXT")
     assert results(rig.command(M.MAV_CMD_NAV_LAND)) == [0]
+
+
+def test_a_retry_with_other_parameters_is_a_new_command(rig):
+    assert results(rig.command(M.MAV_CMD_DO_SET_MODE, 1, 4)) == [0] and rig.nav.mode == Mode.GUIDED
+    assert results(rig.command(M.MAV_CMD_DO_SET_MODE, 1, 5, confirmation=1)) == [0]
+    assert rig.nav.mode == Mode.LOITER
+
+
+def test_home_defaults_to_the_navigators():
+    from test_gcs_endpoint_harness import FakeNav
+    nav = FakeNav()
+    nav.home = Home(10.0, 20.0, 30.0)
+    with Rig(nav=nav) as rig:
+        rig.command(M.MAV_CMD_GET_HOME_POSITION)
+        hp = [m for m in rig.received if m.get_type() == "HOME_POSITION"][-1]
+        assert (hp.latitude, hp.longitude, hp.altitude) == (100_000_000, 200_000_000, 30_000)

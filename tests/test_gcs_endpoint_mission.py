@@ -309,3 +309,10 @@ def test_upload_and_refusal_with_the_real_navigator():
         assert acks(seen)[0][0] != 0 and nav.mission(0) == old
         rig.mav.mission_request_list_send(1, 1, 0)
         assert rig.wait("MISSION_COUNT").count == 6
+
+
+def test_partial_lists_are_refused_cleanly(rig):
+    upload(rig, MISSION)
+    rig.mav.mission_write_partial_list_send(1, 1, 1, 2, 0)
+    assert acks(rig.step(2)) == [(M.MAV_MISSION_UNSUPPORTED, 0)]
+    assert len(rig.nav.missions[0]) == 6

@@ -25,7 +25,16 @@ never sends a GCS heartbeat (a bare pymavlink script) never brings the link up, 
 Incoming messages must be addressed to us: ``target_system`` 0 or ours, ``target_component`` 0 or ours;
 others (another vehicle's commands) are ignored without an ACK.  Every COMMAND_LONG / COMMAND_INT for us
 gets exactly one COMMAND_ACK (a reason as STATUSTEXT when not accepted); a retry (``confirmation`` > 0) of
-a command answered in the last 3 s is re-acknowledged with the same result instead of being run again.
+the same command with the same parameters answered in the last 3 s is re-acknowledged with the same result
+instead of being run again.
+
+Guided setpoints (SET_POSITION_TARGET_LOCAL_NED in frames LOCAL_NED 1 / LOCAL_OFFSET_NED 7, and
+SET_POSITION_TARGET_GLOBAL_INT in frames 0/5 AMSL, 3/6 above home) are passed on in GUIDED only: position
+and/or velocity and yaw as the type_mask says; acceleration, force and yaw rate are not used.  Refusals of
+these streamed messages are announced at most once a second per reason.
+
+Home: the ``home`` argument, else the navigator's ``home`` attribute when it is a ``geodesy.Home``, else
+Jezero (``geodesy.JEZERO_HOME``); a 'home' event with ``status.extra["home"]`` replaces it.
 """
 
 from __future__ import annotations
@@ -61,9 +70,6 @@ M = mavlink
 RETRY_WINDOW_S = 3.0
 REFUSAL_REPEAT_S = 1.0          # the same refusal of a streamed setpoint is announced at most once a second
 STATUSTEXT_LEN = 50
-_MISSION_MSGS = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
-                           "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
-                           "MISSION_ACK"))
 _PARAM_MSGS = frozenset(("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"))
 _SETTINGS_FIELDS = {f: GcsParams.__dataclass_fields__[f] for f in GcsParams.__dataclass_fields__}
 
@@ -78,7 +84,8 @@ class GcsEndpoint:
         self.wall_clock = wall_clock
         self.sysid = int(sysid if sysid is not None else self._setting("sysid"))
         self.compid = int(compid)
-        self.home = home if home is not None else Home(*JEZERO_HOME)
+        nav_home = getattr(nav, "home", None)
+        self.home = home if home is not None else nav_home if isinstance(nav_home, Home) else Home(*JEZERO_HOME)
         self.link = UdpLink(out, self.sysid, self.compid, wall_clock)
         self.mav = self.link.mav
         self.t_us = 0
@@ -101,11 +108,12 @@ class GcsEndpoint:
                                         pace=lambda: int(self._setting("param_pace")))
         params.on_change(self._param_changed)
 
-        self._recent: dict[tuple[int, int, int], tuple[float, Result]] = {}
+        self._recent: dict[tuple, tuple[float, Result]] = {}
         self._refusals: dict[str, float] = {}
         self._gcs_seen: float | None = None
         self._link_lost: bool | None = None        # None: never up
         self.ignored = 0                           # messages not for us / not handled
+        self._text_id = 0                          # id of the last multi-chunk STATUSTEXT
 
     # ---- settings ------------------------------------------------------------------------------------
     def _setting(self, fname: str) -> float:
@@ -216,7 +224,7 @@ class GcsEndpoint:
         if len(data) <= STATUSTEXT_LEN:
             self.link.send(self.mav.statustext_encode(severity, data))
             return
-        self._text_id = (getattr(self, "_text_id", 0) % 65535) + 1
+        self._text_id = self._text_id % 65535 + 1
         chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
         for k, chunk in enumerate(chunks):
             self.link.send(self.mav.statustext_encode(severity, chunk, self._text_id, k))
@@ -270,7 +278,7 @@ class GcsEndpoint:
                 self._command(from_command_long(msg), partner)
             elif name == "COMMAND_INT":
                 self._command(from_command_int(msg), partner)
-            elif name in _MISSION_MSGS:
+            elif name in self.missions.handlers:
                 self.missions.handle(name, msg, partner)
             elif name in _PARAM_MSGS:
                 self.paramproto.handle(name, msg)
@@ -303,7 +311,7 @@ class GcsEndpoint:
             self.announce(M.MAV_SEVERITY_NOTICE, "GCS link regained")
 
     def _command(self, cmd: Any, partner: tuple[int, int]) -> None:
-        key = (cmd.command, partner[0], partner[1])
+        key = (cmd.command, partner, tuple(map(repr, cmd[1:9])))
         now = self.wall_clock()
         cached = self._recent.get(key)
         if cmd.confirmation > 0 and cached is not None and now - cached[0] < RETRY_WINDOW_S:

@@ -106,6 +106,7 @@ class MissionProtocol:
             "MISSION_REQUEST_LIST": self._request_list, "MISSION_REQUEST_INT": self._request_int,
             "MISSION_REQUEST": self._request_float, "MISSION_CLEAR_ALL": self._clear_all,
             "MISSION_SET_CURRENT": self._set_current, "MISSION_ACK": self._ack_from_client,
+            "MISSION_WRITE_PARTIAL_LIST": self._unsupported, "MISSION_REQUEST_PARTIAL_LIST": self._unsupported,
         }
 
     @property
@@ -243,6 +244,10 @@ class MissionProtocol:
             self.send(self.mav.mission_item_encode(
                 partner[0], partner[1], it.seq, it.frame, it.command, self._current_flag(it), it.autocontinue,
                 it.param1, it.param2, it.param3, it.param4, it.x / s, it.y / s, it.z, it.mission_type))
+
+    def _unsupported(self, m: Any, partner: tuple[int, int]) -> None:
+        self._ack(partner, M.MAV_MISSION_UNSUPPORTED, m.mission_type,
+                  f"{m.get_type()} not supported: send the whole mission")
 
     def _ack_from_client(self, m: Any, partner: tuple[int, int]) -> None:
         self.snapshots.pop(m.mission_type, None)      # download finished (or the client gave up)
