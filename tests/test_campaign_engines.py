@@ -66,3 +66,18 @@ def test_full_engine_matrix_is_bit_identical(tmp_path):
     for workers, scheduler, tag in ((2, None, "local2"), (1, "local", "dask1"), (2, "local", "dask2")):
         _, res = _fly(tmp_path, 4, workers, scheduler, tag)
         _same(ref, res)
+
+
+@pytest.mark.slow
+def test_robustness_grid_campaign_all_stable_and_landed(tmp_path):
+    """The shipped grid (the bench's density x inertia sweep as a campaign): every run holds and lands."""
+    from pathlib import Path
+
+    camp = load_campaign(Path(__file__).resolve().parents[1] / "campaigns" / "robustness-grid.toml")
+    res = run_campaign(camp, tmp_path / "grid", progress=False, plots=False)
+    assert len(res["runs"]) == 27
+    assert res["failures"] == 0, [(r["values"], r["error"]) for r in res["runs"] if r["error"]]
+    for r in res["runs"]:
+        m = r["metrics"]
+        assert m["landed"] is True, r["values"]
+        assert m["rms_error_m"] < 1.0 and m["max_error_gust_m"] < 2.0, (r["values"], m)

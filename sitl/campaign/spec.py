@@ -46,7 +46,7 @@ import json
 import math
 import re
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -133,7 +133,6 @@ class Campaign:
     dispersions: tuple = ()        # (Dispersion, ...) in file order
     nominal: tuple = ()            # ((name, nominal value), ...) of the dispersed parameters
     source: str = ""               # the file it came from (not part of the identity)
-    extra: dict = field(default_factory=dict, compare=False)
 
     @property
     def names(self) -> list[str]:
