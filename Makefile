@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo thesis test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -13,7 +13,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m sitl.demo --out out/demo
+	$(BIN)/python -m sitl.mission_demo --out out/demo
+
+thesis: $(STAMP)
+	$(BIN)/python -m sitl.demo --out out/thesis
 
 test: $(STAMP)
 	$(BIN)/ruff check sitl autopilot gcs_tools tests bench

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import struct
 import time
 from dataclasses import dataclass
 
@@ -73,8 +74,9 @@ class Vehicle:
                                                    source_component=GCS_COMPID, autoreconnect=False)
         except OSError as exc:
             raise ConnectError(f"cannot open {connect}: {exc}") from None
-        if log:
-            self.conn.setup_logfile(log)   # a .tlog of the GCS link (MAVExplorer, mavlogdump, mars-gcs plot)
+        # a .tlog of what the vehicle sent (MAVExplorer, mavlogdump, mars-gcs plot); written here because
+        # pymavlink's UDP connection bypasses its own logfile hook
+        self._log = open(log, "wb") if log else None
         self.sysid = 0
         self.compid = 1
         self.last: dict[str, object] = {}     # last message of each type
@@ -89,6 +91,8 @@ class Vehicle:
         t = m.get_type()
         if m.get_srcSystem() != self.sysid and self.sysid:
             return
+        if self._log is not None:
+            self._log.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + m.get_msgbuf())
         self.last[t] = m
         if t == "STATUSTEXT":
             self.statustext.append(m.text)
@@ -314,6 +318,9 @@ class Vehicle:
         raise GcsError(f"no PARAM_VALUE echo for {name}")
 
     def close(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
         self.conn.close()
 
 

@@ -37,11 +37,15 @@ def _t(m) -> float | None:
 
 def load_tlog(path: str | Path) -> Telemetry:
     rows: dict[str, list] = defaultdict(list)
+    t_last = None
     try:
         for m in read_tlog(str(path)):
             t = _t(m)
-            if t is None:
-                continue
+            if t is None:       # messages without a time field take the last vehicle time seen
+                t = t_last
+                if t is None:
+                    continue
+            t_last = t
             k = m.get_type()
             if k == "LOCAL_POSITION_NED":
                 rows["pos"].append((t, m.x, m.y, m.z))
@@ -110,6 +114,13 @@ def plot_telemetry(tel: Telemetry, out_dir: str | Path, stem: str) -> list[str]:
         ax.grid(alpha=0.3)
         ax.legend()
         save(fig, "tracking")
+    elif tel.has("wpdist"):
+        w = s["wpdist"]
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        ax.plot(w[:, 0], w[:, 1])
+        ax.set(xlabel="t (s)", ylabel="m", title="distance to the active waypoint (NAV_CONTROLLER_OUTPUT)")
+        ax.grid(alpha=0.3)
+        save(fig, "waypoint_distance")
     if tel.has("att"):
         a = s["att"]
         fig, ax = plt.subplots(figsize=(9, 3.5))
