@@ -37,6 +37,7 @@ from .core import TrajectoryGuidance
 from .hil_link import HilLink, LinkError, LinkLost, build_core, initial_condition
 
 BASE_PORT = 4560
+MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (GCS 14550 + 10 N)
 CHECKS = ("hover",)
 CHECK_MAX_ERR_M = 5.0
 CHECK_MAX_TILT = math.radians(45.0)
@@ -273,8 +274,8 @@ def main(argv=None) -> int:
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of simulator silence = link lost")
     args = ap.parse_args(argv)
     try:
-        if args.instance < 0 or args.instance > 100:
-            raise AutopilotError(f"--instance must be 0..100, got {args.instance}")
+        if args.instance < 0 or args.instance > MAX_INSTANCE:
+            raise AutopilotError(f"--instance must be 0..{MAX_INSTANCE}, got {args.instance}")
         if args.controller not in controller_names():
             raise AutopilotError(f"unknown controller {args.controller!r}: choose one of "
                                  f"{', '.join(controller_names())}")

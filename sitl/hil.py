@@ -20,7 +20,8 @@ autopilot ends the run normally (exit 0); so does the end of ``--duration``, ann
 same way.  Stale, out-of-order or malformed messages are counted and dropped (stats on stderr at the end).
 
 Flight record: ``--log DIR`` writes ``DIR/flight.tlog``, every frame of the link both ways (sensors, truth,
-commands, setpoints, estimates), each behind the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the
+commands, setpoints, estimates; the per-tick ODOMETRY truth only every 10th tick, 50 Hz, like
+HIL_STATE_QUATERNION), each behind the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the
 run's start, plus simulation time), flushed at least every 0.5 s of wall time and every simulated second.
 ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
 """
@@ -50,6 +51,7 @@ from .runner import PlantSide
 from .sensors import SensorParams, SensorSuite, split_overrides
 
 BASE_PORT = 4560
+MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (GCS 14550 + 10 N)
 SIM_SYSID, SIM_COMPID = 1, 200          # as Gazebo's plugin
 TRUTH_HSQ_EVERY = 10                    # HIL_STATE_QUATERNION every 10th tick (50 Hz); ODOMETRY every tick
 
@@ -135,9 +137,13 @@ class SimLink:
                 M.add_optical_flow(w, s)
             elif kind == "TiltSample":
                 M.add_inclinometer(w, s)
-        M.add_odometry(w, truth)
         if k % TRUTH_HSQ_EVERY == 0:
+            M.add_odometry(w, truth)
             M.add_hil_state_quaternion(w, truth, self.home[0], self.home[1], self.home[2], self.radius_m)
+        else:   # the link carries exact truth every tick; the record keeps it at 50 Hz (half the tlog's size)
+            log, w.log = w.log, None
+            M.add_odometry(w, truth)
+            w.log = log
         if imu is None:
             raise SitlError("the sensor suite gave no IMU sample: HIL_SENSOR is the autopilot's clock")
         M.add_hil_sensor(w, imu)
@@ -403,8 +409,8 @@ def add_flags(ap) -> None:
 
 
 def config_from_args(args) -> SitlConfig:
-    if args.instance < 0 or args.instance > 100:
-        raise P.ParamError(f"--instance must be 0..100, got {args.instance}")
+    if args.instance < 0 or args.instance > MAX_INSTANCE:
+        raise P.ParamError(f"--instance must be 0..{MAX_INSTANCE}, got {args.instance}")
     if not (math.isfinite(args.speedup) and args.speedup >= 0):
         raise P.ParamError(f"--speedup must be >= 0 (0 = as fast as possible), got {args.speedup}")
     home = parse_floats(args.home, 3, 3, "--home")

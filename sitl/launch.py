@@ -18,11 +18,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -61,15 +63,27 @@ def port_free(port: int) -> bool:
         s.close()
 
 
-def free_instance(first: int = 20, last: int = 99) -> int:
-    """An instance whose simulator port is free now (start at a pid-dependent offset to avoid collisions)."""
+_taken: set[int] = set()
+_taken_lock = threading.Lock()
+
+
+def free_instance(first: int = 100, last: int = 254) -> int:
+    """Reserve an instance whose simulator port is free now (``release_instance`` it after the run): a random
+    start, and never one this process has handed out and not released (parallel runs in one process)."""
     span = last - first + 1
-    off = os.getpid() % span
-    for i in range(span):
-        n = first + (off + i) % span
-        if port_free(BASE_PORT + n):
-            return n
+    off = random.SystemRandom().randrange(span)
+    with _taken_lock:
+        for i in range(span):
+            n = first + (off + i) % span
+            if n not in _taken and port_free(BASE_PORT + n):
+                _taken.add(n)
+                return n
     raise LaunchError(f"no free simulator port in tcp:{BASE_PORT + first}-{BASE_PORT + last}")
+
+
+def release_instance(n: int) -> None:
+    with _taken_lock:
+        _taken.discard(n)
 
 
 def stop(procs, grace_s: float = STOP_GRACE_S) -> None:
@@ -109,9 +123,17 @@ def fly_lockstep(fs, controller: str, seed: int, feedback: str, sets: list[str],
                  keep_dir: str | None = None, instance: int | None = None, timeout_s: float | None = None):
     """Fly a scenario setup (``sitl.scenarios.run.FlightSetup``) through the two processes at --speedup 0.
     -> (FlightLog, core landed, extra dict).  Raises LaunchError with both processes' last words."""
+    inst = free_instance() if instance is None else instance
+    try:
+        return _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, inst, timeout_s)
+    finally:
+        if instance is None:
+            release_instance(inst)
+
+
+def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, inst, timeout_s):
     from .runner import FlightLog
 
-    inst = free_instance() if instance is None else instance
     tmp = tempfile.TemporaryDirectory(prefix="mars-lockstep-") if keep_dir is None else None
     d = Path(keep_dir) if keep_dir is not None else Path(tmp.name)
     d.mkdir(parents=True, exist_ok=True)

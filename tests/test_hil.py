@@ -1,8 +1,8 @@
 """The lockstep HIL link: codec against pymavlink byte for byte, PX4 simulator-API facts, garbage and truncated
 bytes counted and dropped, lost peers reported within seconds by both processes.
 
-Process tests use instance numbers 40-49 (TCP 4600-4609), unique per test, so they run in parallel with the
-other test files; every child is killed in ``finally``."""
+Process tests take a free instance each (``sitl.launch.free_instance``: TCP 4660-4814, random, checked free), so
+they run in parallel with other test files and other users; every child is killed in ``finally``."""
 
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ from autopilot import mavlink_hil as M  # noqa: E402
 from autopilot.actuators import encode_controls  # noqa: E402
 from autopilot.hil_link import HilLink  # noqa: E402
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample, TruthSample  # noqa: E402
+from sitl.launch import free_instance  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -269,7 +270,7 @@ def _serve_ticks(port, n_ticks, timeout=60.0):
 def test_autopilot_reports_a_vanished_simulator():
     """The simulator goes away mid-run (connection closed without the end-of-run heartbeat): the autopilot
     says so and exits 1 within seconds; its answers followed the spec (lockstep flag, time_usec, disarmed)."""
-    inst = 41
+    inst = free_instance()
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--link-timeout", "2"])
     try:
         conn, answers = _serve_ticks(4560 + inst, 20)
@@ -288,7 +289,7 @@ def test_autopilot_reports_a_vanished_simulator():
 
 
 def test_autopilot_reports_a_silent_simulator():
-    inst = 42
+    inst = free_instance()
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--link-timeout", "1.5"])
     try:
         conn, _ = _serve_ticks(4560 + inst, 5)
@@ -304,7 +305,7 @@ def test_autopilot_reports_a_silent_simulator():
 def test_sitl_reports_a_vanished_autopilot_and_counts_garbage():
     """A fake autopilot answers a few ticks (with garbage and a stale answer in between), then drops the
     connection: the sitl process counts what it dropped, reports the lost link and exits 1 within seconds."""
-    inst = 43
+    inst = free_instance()
     sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "0", "--link-timeout", "2",
                   "--accept-timeout", "60"])
     s = None
@@ -346,14 +347,15 @@ def test_sitl_reports_a_vanished_autopilot_and_counts_garbage():
         _kill(sim)
 
 
+@pytest.mark.slow
 def test_killing_the_sitl_process_stops_the_autopilot():
     """Both real processes; SIGKILL the simulator mid-flight: the autopilot reports the lost link, exit 1."""
-    inst = 44
+    inst = free_instance()
     sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "1"])
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--check", "hover", "--link-timeout", "3"])
     try:
         line = ap.stderr.readline()            # "autopilot: instance 44 ... on tcp:..." once connected
-        assert "autopilot: instance 44" in line, line
+        assert f"autopilot: instance {inst}" in line, line
         time.sleep(1.0)
         assert ap.poll() is None
         t0 = time.monotonic()
