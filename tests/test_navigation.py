@@ -17,7 +17,7 @@ from autopilot.navigation import FsAction, Navigator, NavParamError, NavParams
 from autopilot.navigation import mission as M
 from autopilot.navigation.battery import Battery
 from autopilot.navigation.params import MAV_NAME_MAX, by_mav_name, describe
-from autopilot.navigation.profile import SHAPE, Leg, Profile1D, Stop, VelocityTrack, YawMove
+from autopilot.navigation.profile import SHAPE, Leg, Profile1D, Seek, Stop, VelocityTrack, YawMove
 from autopilot.vehicle_api import LandedState, MissionItem, Mode
 
 HOME = Home(*JEZERO_HOME)
@@ -118,6 +118,21 @@ def test_stop_velocity_track_and_yaw():
     y = YawMove(0.0, math.radians(170), math.radians(-170), math.radians(30))
     assert y.dy == pytest.approx(math.radians(20))                 # the short way across +-180
     assert (y.at(y.t_end) - math.radians(-170) + math.pi) % (2 * math.pi) - math.pi == pytest.approx(0, abs=1e-9)
+
+
+def test_seek_reaches_a_moving_target_from_any_velocity_within_limits():
+    sk = Seek(0.0, (0, 0, -3), (1.5, 0.0, 0.0), (-5.0, 2.0, -3.0), 2.0, 1.0, 0.8, 0.5)
+    ts = np.arange(1, 20001) * 0.002
+    out = []
+    for t in ts:
+        if abs(t - 10.0) < 1e-9:
+            sk.set_target((-6.0, 3.0, -4.0))         # retargeted while moving
+        out.append(sk.at(t))
+    v = np.array([o[1] for o in out])
+    a = np.array([o[2] for o in out])
+    assert np.max(np.linalg.norm(a, axis=1)) <= 0.5 + 1e-9
+    assert np.max(np.hypot(v[:, 0], v[:, 1])) <= 2.0 + 1e-9 and np.max(-v[:, 2]) <= 1.0 + 1e-9
+    assert np.allclose(out[-1][0], (-6.0, 3.0, -4.0), atol=1e-3) and sk.arrived
 
 
 # ------------------------------------------------------------------ parameters
@@ -226,8 +241,12 @@ def test_seq0_rule_home_entry_skipped_airborne_first_waypoint_kept():
     assert M.is_home_item(wpl_home, HOME, p) and M.validate_item(wpl_home, HOME, p).code == 0
     assert not M.is_home_item(MissionItem(0, 6, 16, current=1, z=2.0), HOME, p)           # MAVSDK's first
     nav, _ = make()
+    nav.drain_events()
     nav.set_mission([item(0, 16, frame=0, h=0.0), item(1, 22), MissionItem(2, 3, 21)])
     assert nav.status().mission_seq == 1
+    assert [(e.kind, e.seq) for e in nav.drain_events()] == [("mission_current", 1)]
+    assert nav.set_current(2).code == 0 and [e.seq for e in nav.drain_events()] == [2]
+    assert nav.set_current(3).code == 2
     nav.set_mission([item(0, 16, h=2.5), MissionItem(1, 3, 21)])
     assert nav.status().mission_seq == 0
 
@@ -236,11 +255,11 @@ def test_fence_and_rally_stored_fence_zones_enforced():
     nav, _ = make()
     circle = [MissionItem(0, 3, 5003, param1=10.0, mission_type=1, x=item(0, 16).x, y=item(0, 16).y)]
     assert nav.set_mission(circle, 1).code == 0 and nav.mission(1) == circle
-    assert nav.fence.breach(3.0, 3.0) == "" and "circle" in nav.fence.breach(12.0, 0.0)
+    assert nav.ex.fence.breach(3.0, 3.0) == "" and "circle" in nav.ex.fence.breach(12.0, 0.0)
     square = [MissionItem(i, 3, 5002, param1=4, mission_type=1, x=item(0, 16, n=n, e=e).x,
                           y=item(0, 16, n=n, e=e).y) for i, (n, e) in enumerate([(1, 1), (1, 3), (3, 3), (3, 1)])]
     assert nav.set_mission(square, 1).code == 0
-    assert "exclusion" in nav.fence.breach(2.0, 2.0) and nav.fence.breach(5.0, 2.0) == ""
+    assert "exclusion" in nav.ex.fence.breach(2.0, 2.0) and nav.ex.fence.breach(5.0, 2.0) == ""
     assert nav.set_mission(square[:3], 1).code == 6                  # polygon with a vertex missing
     rally = [MissionItem(0, 3, 5100, mission_type=2, z=3.0)]
     assert nav.set_mission(rally, 2).code == 0 and nav.mission(2) == rally

@@ -11,17 +11,24 @@ P = (V_oc - I R) I.  Charge is counted in the usable flight capacity (mAh).
 
 from __future__ import annotations
 
+import bisect
 import math
 
-import numpy as np
-
 # open-circuit voltage per cell (V) vs state of charge (0..1): typical Li-ion NMC curve
-_SOC = np.array([0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.0])
-_OCV = np.array([3.00, 3.30, 3.45, 3.58, 3.65, 3.70, 3.75, 3.82, 3.90, 3.98, 4.08, 4.20])
+_SOC = (0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.0)
+_OCV = (3.00, 3.30, 3.45, 3.58, 3.65, 3.70, 3.75, 3.82, 3.90, 3.98, 4.08, 4.20)
 
 
 def cell_ocv(soc: float) -> float:
-    return float(np.interp(soc, _SOC, _OCV))
+    """Piecewise-linear in the table (``numpy.interp``'s result; bisect on a 12-entry tuple is ~10x cheaper
+    per scalar call, and this runs every control step)."""
+    if soc <= 0.0:
+        return _OCV[0]
+    if soc >= 1.0:
+        return _OCV[-1]
+    i = bisect.bisect_right(_SOC, soc) - 1
+    f = (soc - _SOC[i]) / (_SOC[i + 1] - _SOC[i])
+    return _OCV[i] + f * (_OCV[i + 1] - _OCV[i])
 
 
 class Battery:

@@ -45,17 +45,16 @@ from ..geodesy import Home
 from ..vehicle_api import Event, LandedState, MissionItem, MissionResult, Mode, Result, VehicleStatus
 from . import mission as M
 from .battery import Battery
+from .executor import MS_COMPLETE, MS_NOT_STARTED, MS_PAUSED, MissionExecutor
+from .failsafe import FailsafeMonitor, Trigger
 from .params import FsAction, NavParams
-from .profile import ZERO, Chain, Hold, Leg, Stop, VelocityTrack, YawMove
+from .profile import ZERO, Chain, Hold, Leg, Seek, Stop, VelocityTrack, YawMove
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-MS_NONE, MS_NOT_STARTED, MS_ACTIVE, MS_PAUSED, MS_COMPLETE = 1, 2, 3, 4, 5   # MISSION_STATE
 EKF_CHECK_PERIOD = 0.1     # s between estimator-health reads
-EKF_FS_DELAY = 1.0         # s unhealthy before the failsafe (ArduCopter: 1 s)
 LAND_CLAMP = 0.3           # m: the landing reference stops this far below the resting height
 TOUCHDOWN_DESCENT = 0.05   # m: "not descending" over the detection window
-FENCE_HYSTERESIS = 1.0     # m back inside before a fence breach can trigger again
 _SENSORS = 1 | 2 | 64 | 256     # gyro, accel, optical flow (camera), laser (rangefinder)
 _CONTROL = 1024 | 2048 | 4096 | 8192 | 16384 | 32768    # rate, attitude, yaw, z, xy control, motor outputs
 _AHRS, _BATTERY, _PREARM = 0x200000, 0x2000000, 0x10000000
@@ -102,28 +101,15 @@ class Navigator:
         self._yaw_move: YawMove | None = None
         self.tasks: deque[_Task] = deque()
         self.events: list[Event] = []
-        self.items: list[MissionItem] = []
-        self.fence_items: list[MissionItem] = []
-        self.rally_items: list[MissionItem] = []
-        self.fence = M.Fence([], self.home)
-        self.seq = 0
-        self.mission_state = MS_NONE
-        self._auto_running = False
-        self._item_active: int | None = None
-        self._jump_left: dict[int, int] = {}
+        self.ex = MissionExecutor(self.home, self.params, lambda ev: self.events.append(ev))
         self.speed = self.params.wp_speed
-        self.failsafe = ""
-        self._fs_fired: set[str] = set()
-        self._gcs_lost = False
-        self._gcs_handled = False
+        self.fs = FailsafeMonitor()
         self._ekf_next = 0.0
-        self._ekf_bad_since: float | None = None
         self._ekf_healthy = True
         self._ekf_levelled = True
         self._ekf_reasons: tuple = ()
         self._ekf_flags = _EKF_OK_FLAGS
         self._ekf_var = (0.0,) * 5
-        self._fence_breached = False
         self._camera_off = False
         self._td_t0: float | None = None
         self._td_z0 = 0.0
@@ -200,13 +186,10 @@ class Navigator:
     def update(self, t: float, est, landed: bool = False) -> GuidanceOutput:
         dt = t - self.t if self._have_est else 0.0
         self.t = t
-        p, v = est.position, est.velocity
-        self._est_p = (float(p[0]), float(p[1]), float(p[2]))
-        self._est_v = (float(v[0]), float(v[1]), float(v[2]))
-        q = est.quaternion
-        self._est_q = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-        w = est.rates
-        self._est_w = (float(w[0]), float(w[1]), float(w[2]))
+        self._est_p = tuple(np.asarray(est.position, dtype=float).tolist())
+        self._est_v = tuple(np.asarray(est.velocity, dtype=float).tolist())
+        self._est_q = tuple(np.asarray(est.quaternion, dtype=float).tolist())
+        self._est_w = tuple(np.asarray(est.rates, dtype=float).tolist())
         w0, x, y, z = self._est_q
         self._est_yaw = math.atan2(2 * (w0 * z + x * y), 1 - 2 * (y * y + z * z))
         if not self._have_est:
@@ -233,7 +216,7 @@ class Navigator:
             self._do_disarm("Disarming: idle on the ground")
             return GuidanceOutput(None, False)
         sp = self._run_tasks(t, tf)
-        self._target_sp = None if sp is None else tuple(float(c) for c in sp.position)
+        self._target_sp = None if sp is None else self.ref_p
         return GuidanceOutput(sp, False)
 
     # ---- the task queue
@@ -257,10 +240,8 @@ class Navigator:
 
     def _refill(self) -> bool:
         """The queue ran dry: the next mission item in AUTO, else hold (flying) or idle (on the ground)."""
-        if self.mode == Mode.AUTO and self._auto_running:
-            if self._item_active is not None:
-                self._item_active = None
-                self._set_seq(self.seq + 1)
+        if self.mode == Mode.AUTO and self.ex.running:
+            self.ex.item_done()
             tasks = self._next_item_tasks()
             if tasks:
                 self.tasks.extend(tasks)
@@ -301,6 +282,9 @@ class Navigator:
         elif k == "velocity":
             task.ref = VelocityTrack(t, self.ref_p, self.ref_v, P.wp_accel)
             task.ref.target = list(task.target)
+        elif k == "seek":
+            task.ref = Seek(t, self.ref_p, self.ref_v, task.target, self.speed, P.wp_speed_up, P.wp_speed_dn,
+                            P.wp_accel)
         elif k == "track":
             task.ref = None
 
@@ -426,55 +410,19 @@ class Navigator:
         self._do_disarm(None)
 
     # ================================================================ mission executor
-    def _first_seq(self) -> int:
-        return 1 if self.items and M.is_home_item(self.items[0], self.home, self.params) else 0
-
-    def _set_seq(self, seq: int) -> None:
-        if seq != self.seq:
-            self.seq = seq
-            if seq < len(self.items):
-                self.events.append(Event("mission_current", seq=seq))
-
-    def _mission_complete(self) -> None:
-        self._auto_running = False
-        self.mission_state = MS_COMPLETE
-        self._say("Mission complete", SEV_INFO)
-
     def _next_item_tasks(self) -> list[_Task]:
-        n = len(self.items)
-        for _ in range(2 * n + 2):
-            if self.seq >= n:
-                self._mission_complete()
+        for _ in range(len(self.ex.items) + 1):
+            it = self.ex.next_nav_item(self._set_speed, self._reached)
+            if it is None:
                 return []
-            it = self.items[self.seq]
-            if self.seq == 0 and M.is_home_item(it, self.home, self.params):
-                self._set_seq(1)
-                continue
-            cmd = it.command
-            if cmd == M.DO_CHANGE_SPEED:
-                if math.isfinite(it.param2) and it.param2 > 0:
-                    self.speed = float(it.param2)
-                self._reached(self.seq)
-                self._set_seq(self.seq + 1)
-                continue
-            if cmd == M.DO_JUMP:
-                left = self._jump_left.get(self.seq, int(it.param2))
-                if left != 0:
-                    self._jump_left[self.seq] = left - 1 if left > 0 else -1
-                    self._set_seq(int(it.param1))
-                    continue
-                self._reached(self.seq)
-                self._set_seq(self.seq + 1)
-                continue
             tasks = self._nav_tasks(it)
-            self._item_active = self.seq
             if tasks:
                 return tasks
-            self._item_active = None
-            self._set_seq(self.seq + 1)
-        self._say("Mission: DO_JUMP loop without a navigation item, stopping", SEV_WARNING)
-        self._mission_complete()
+            self.ex.item_done()       # nothing to fly (e.g. a landing item while on the ground)
         return []
+
+    def _set_speed(self, v: float) -> None:
+        self.speed = v
 
     def _nav_tasks(self, it: MissionItem) -> list[_Task]:
         P = self.params
@@ -525,15 +473,8 @@ class Navigator:
         return tasks
 
     def _start_auto(self, restart: bool = False) -> None:
-        if restart or self.mission_state == MS_COMPLETE or self.seq >= len(self.items):
-            self._jump_left.clear()
-            first = self._first_seq()
-            self.seq = -1
-            self._set_seq(first)
         self.tasks.clear()
-        self._item_active = None
-        self._auto_running = True
-        self.mission_state = MS_ACTIVE
+        self.ex.start(restart)
         self.speed = self.params.wp_speed
 
     # ================================================================ modes
@@ -541,12 +482,8 @@ class Navigator:
         """Switch mode (checks done by the caller) and replace what the vehicle does."""
         prev = self.mode
         self.mode = mode
-        if prev == Mode.AUTO and mode != Mode.AUTO and self._auto_running:
-            self._auto_running = False
-            self.mission_state = MS_PAUSED
-            if self._item_active is not None:
-                self.seq = self._item_active   # resume this item
-                self._item_active = None
+        if prev == Mode.AUTO and mode != Mode.AUTO:
+            self.ex.pause()
         if not self.armed:
             return
         if not self.flying:
@@ -577,10 +514,10 @@ class Navigator:
         if mode == Mode.STABILIZE:
             return Result(DENIED, "Mode STABILIZE needs a pilot: not available")
         if mode == Mode.AUTO:
-            r = self._mission_flyable()
+            r = self.ex.flyable()
             if r:
                 return Result(DENIED, f"Mode AUTO: {r}")
-        if mode == self.mode and not (mode == Mode.AUTO and not self._auto_running and self.armed):
+        if mode == self.mode and not (mode == Mode.AUTO and not self.ex.running and self.armed):
             return Result(ACCEPTED)
         self._enter(mode)
         return Result(ACCEPTED)
@@ -607,19 +544,13 @@ class Navigator:
         pct = self.battery.remaining_pct()
         if pct < P.batt_arm_pct:
             return DENIED, f"battery {pct:.0f} % below BATT_ARM_PCT {P.batt_arm_pct:.0f} %"
-        if self.failsafe:
-            return DENIED, f"failsafe active: {self.failsafe}"
+        if self.fs.active:
+            return DENIED, f"failsafe active: {self.fs.active}"
         if self.mode == Mode.AUTO:
-            r = self._mission_flyable()
+            r = self.ex.flyable()
             if r:
                 return DENIED, r
         return None
-
-    def _mission_flyable(self) -> str:
-        first = self._first_seq()
-        if not any(it.command in M.NAV_COMMANDS for it in self.items[first:]):
-            return "no mission" if not self.items else "mission has no navigation item"
-        return ""
 
     def arm(self, force: bool = False) -> Result:
         if self.armed:
@@ -648,17 +579,7 @@ class Navigator:
         self.tasks.clear()
         self._yaw_move = None
         self.ref_v = ZERO      # the camera stays off after a landing until the next takeoff's spin-up
-        if self._auto_running:
-            nxt = self.seq + 1 if self._item_active is not None else self.seq
-            self._item_active = None
-            self._auto_running = False
-            if nxt >= len(self.items):
-                self.seq = len(self.items) - 1
-                self.mission_state = MS_COMPLETE
-                self._say("Mission complete", SEV_INFO)
-            else:
-                self._set_seq(nxt)
-                self.mission_state = MS_PAUSED
+        self.ex.disarmed()
         if text:
             self._say(text, SEV_INFO)
 
@@ -678,11 +599,12 @@ class Navigator:
             return Result(DENIED, "Takeoff: arm first")
         if self.flying:
             return Result(DENIED, "Takeoff: already flying")
-        if self.mode not in (Mode.GUIDED, Mode.LOITER, Mode.BRAKE):
+        if self.mode in (Mode.RTL, Mode.LAND):
             return Result(DENIED, f"Takeoff: not in mode {self.mode.name} (use GUIDED)")
         if P.fence_enable and h > P.fence_alt_max:
             return Result(DENIED, f"Takeoff: {h:g} m above FENCE_ALT_MAX {P.fence_alt_max:g} m")
-        self.mode = Mode.GUIDED
+        if self.mode != Mode.GUIDED:
+            self._enter(Mode.GUIDED)
         self.tasks.clear()
         self.tasks.append(_Task("takeoff", (self.ref_p[0], self.ref_p[1], -h)))
         return Result(ACCEPTED)
@@ -698,37 +620,33 @@ class Navigator:
         return self.set_mode(Mode.RTL)
 
     def start_mission(self, first: int = 0, last: int = -1) -> Result:
-        r = self._mission_flyable()
+        """MISSION_START: AUTO from item ``first`` (the home entry skipped); ``last`` is not used (the mission
+        runs to its end).  Disarmed: AUTO is selected and the mission starts on arming."""
+        ex = self.ex
+        r = ex.flyable()
         if r:
             return Result(DENIED, f"Mission start: {r}")
-        if not 0 <= first < len(self.items):
-            return Result(DENIED, f"Mission start: item {first} not in 0..{len(self.items) - 1}")
+        if not 0 <= first < len(ex.items):
+            return Result(DENIED, f"Mission start: item {first} not in 0..{len(ex.items) - 1}")
         self.mode = Mode.AUTO
-        self._jump_left.clear()
-        self.seq = -1
-        self._set_seq(max(first, self._first_seq()))
-        self.mission_state = MS_NOT_STARTED
+        ex.restart_at(max(first, ex.first_seq()))
+        ex.state = MS_NOT_STARTED
         if self.armed:
-            self.tasks.clear()
-            self._item_active = None
-            self._auto_running = True
-            self.mission_state = MS_ACTIVE
-            self.speed = self.params.wp_speed
+            self._start_auto()
         return Result(ACCEPTED)
 
     def set_current(self, seq: int) -> Result:
-        if not 0 <= seq < len(self.items):
-            return Result(DENIED, f"Set current: item {seq} not in 0..{len(self.items) - 1}")
-        if seq == 0 and self._first_seq() == 1:
+        ex = self.ex
+        if not 0 <= seq < len(ex.items):
+            return Result(DENIED, f"Set current: item {seq} not in 0..{len(ex.items) - 1}")
+        if seq == 0 and ex.first_seq() == 1:
             seq = 1
-        if self.mission_state == MS_COMPLETE:
-            self.mission_state = MS_PAUSED
-        self._jump_left.clear()
-        if self._auto_running:
+        if ex.state == MS_COMPLETE:
+            ex.state = MS_PAUSED
+        if ex.running:             # in AUTO: fly it now
             self.tasks.clear()
-            self._item_active = None
-        self.seq = -1
-        self._set_seq(seq)
+            ex.item_active = None
+        ex.restart_at(seq)
         return Result(ACCEPTED)
 
     def change_speed(self, speed_mps: float) -> Result:
@@ -748,7 +666,7 @@ class Navigator:
         r = math.hypot(ned[0], ned[1])
         if r > P.fence_radius:
             return f"{r:.0f} m from home, beyond FENCE_RADIUS {P.fence_radius:g} m"
-        return self.fence.breach(ned[0], ned[1])
+        return self.ex.fence.breach(ned[0], ned[1])
 
     def _target_from(self, ned) -> tuple:
         base = self.tasks[0].target if self.tasks and self.tasks[0].kind == "goto" else self.ref_p
@@ -788,12 +706,14 @@ class Navigator:
             bad = self._fence_check_target(tgt)
             if bad:
                 return Result(DENIED, f"Position target: {bad}")
-            same = head is not None and head.kind == "goto" and all(
-                abs(head.target[i] - tgt[i]) < 0.01 for i in range(3))
-            if same:
-                return Result(ACCEPTED)    # the same target streamed again: keep flying the leg
+            if head is not None and head.kind == "seek" and head.started:
+                head.target = tgt              # streamed targets: retarget smoothly, whatever the velocity
+                head.ref.set_target(tgt)
+                if yaw is not None:
+                    self._yaw_move = YawMove(self.t, self.ref_yaw, yaw, self.params.yaw_rate)
+                return Result(ACCEPTED)
             self.tasks.clear()
-            self.tasks.append(_Task("goto", tgt, yaw=yaw, radius=self.params.wp_radius))
+            self.tasks.append(_Task("seek", tgt, yaw=yaw))
             return Result(ACCEPTED)
         if not has_v:
             return Result(DENIED, "Position target: neither a position nor a velocity")
@@ -826,49 +746,27 @@ class Navigator:
         return M.validate_item(item, self.home, self.params)
 
     def set_mission(self, items: list[MissionItem], mission_type: int = 0) -> MissionResult:
-        items = list(items)
-        if mission_type not in (0, 1, 2):
-            return MissionResult(M.INVALID, f"mission type {mission_type} unknown")
-        for it in items:
-            if it.mission_type != mission_type:
-                return MissionResult(M.INVALID, f"item {it.seq} is of mission type {it.mission_type}, "
-                                                f"not {mission_type}")
-        r = M.validate_list(items, self.home, self.params)
-        if r.code == M.ACCEPTED and mission_type == 1:
-            r = M.check_fence_list(items)
-        if r.code != M.ACCEPTED:
+        """Replace a stored mission as a whole (validated first; the old one stays on any refusal).  Fence
+        items (type 1) are enforced as fence zones; rally points (type 2) are stored, not used (RTL goes
+        home).  A mission replaced while AUTO flies it is flown from its start."""
+        was_running = self.ex.running
+        r = self.ex.store(items, mission_type)
+        if r.code != M.ACCEPTED or mission_type != 0 or not was_running:
             return r
-        if mission_type == 1:
-            self.fence_items = items
-            self.fence = M.Fence(items, self.home)
-            return MissionResult(M.ACCEPTED)
-        if mission_type == 2:
-            self.rally_items = items
-            return MissionResult(M.ACCEPTED)
-        was_running = self._auto_running
-        self.items = items
-        self._jump_left.clear()
-        self._item_active = None
-        self.seq = -1
-        self._set_seq(self._first_seq() if items else 0)
-        self.mission_state = MS_NOT_STARTED if items else MS_NONE
-        if was_running:      # replaced in flight: fly the new one from its start
-            self.tasks.clear()
-            if items and not self._mission_flyable():
-                self._start_auto(restart=True)
-            else:
-                self._auto_running = False
-                self._enter(Mode.LOITER)
-        return MissionResult(M.ACCEPTED)
+        self.ex.running = False
+        self.tasks.clear()
+        if self.ex.items and not self.ex.flyable():
+            self._start_auto(restart=True)
+        else:
+            self._enter(Mode.LOITER)
+        return r
 
     def mission(self, mission_type: int = 0) -> list[MissionItem]:
-        return list({0: self.items, 1: self.fence_items, 2: self.rally_items}.get(mission_type, []))
+        return self.ex.stored(mission_type)
 
     # ---- link, parameters
     def gcs_link(self, lost: bool) -> None:
-        if lost != self._gcs_lost:
-            self._gcs_lost = bool(lost)
-            self._gcs_handled = False
+        self.fs.gcs_link(lost)      # acted on at the next update (simulation time)
 
     def set_params(self, params: NavParams) -> None:
         if not isinstance(params, NavParams):
@@ -876,62 +774,21 @@ class Navigator:
         if self.speed == self.params.wp_speed:
             self.speed = params.wp_speed
         self.params = params
+        self.ex.params = params
         self.battery.set_params(params)
 
     # ================================================================ failsafes
     def _check_failsafes(self) -> None:
-        P = self.params
-        if not self._gcs_handled:
-            self._gcs_handled = True
-            if self._gcs_lost:
-                self._failsafe("gcs", "GCS link lost", FsAction(int(P.fs_gcs_enable)))
-            elif "gcs" in self._fs_fired:
-                self._fs_fired.discard("gcs")
-                self._say("GCS link regained", SEV_NOTICE)
-                if self.failsafe == "GCS link lost":
-                    self.failsafe = ""
-        pct = self.battery.remaining_pct()
-        if pct < P.batt_crit_pct and "batt_crit" not in self._fs_fired:
-            self._failsafe("batt_crit", f"battery critical {pct:.0f} %", FsAction(int(P.fs_batt_crit)))
-        elif pct < P.batt_low_pct and "batt_low" not in self._fs_fired:
-            self._failsafe("batt_low", f"battery low {pct:.0f} %", FsAction(int(P.fs_batt_enable)))
-        if not self._ekf_healthy:
-            if self._ekf_bad_since is None:
-                self._ekf_bad_since = self.t
-            if self.t - self._ekf_bad_since >= EKF_FS_DELAY and "ekf" not in self._fs_fired:
-                why = ", ".join(self._ekf_reasons)
-                self._failsafe("ekf", "estimator unhealthy" + (f" ({why})" if why else ""),
-                               FsAction(int(P.fs_ekf_action)))
-        else:
-            self._ekf_bad_since = None
-            if "ekf" in self._fs_fired:
-                self._fs_fired.discard("ekf")
-                self._say("Estimator healthy again", SEV_NOTICE)
-                if self.failsafe.startswith("estimator unhealthy"):
-                    self.failsafe = ""
-        if P.fence_enable and self.flying:
-            e = self._est_p
-            h, r = -e[2], math.hypot(e[0], e[1])
-            why = ""
-            if h > P.fence_alt_max:
-                why = f"altitude {h:.1f} m > FENCE_ALT_MAX {P.fence_alt_max:g} m"
-            elif r > P.fence_radius:
-                why = f"{r:.0f} m from home > FENCE_RADIUS {P.fence_radius:g} m"
-            else:
-                why = self.fence.breach(e[0], e[1])
-            if why and not self._fence_breached:
-                self._fence_breached = True
-                self._failsafe("fence", f"geofence breach: {why}", FsAction(int(P.fence_action)))
-            elif (not why and self._fence_breached and h < P.fence_alt_max - FENCE_HYSTERESIS
-                  and r < P.fence_radius - FENCE_HYSTERESIS):
-                self._fence_breached = False
-                self._fs_fired.discard("fence")
-                if self.failsafe.startswith("geofence"):
-                    self.failsafe = ""
+        for ev in self.fs.check(self.t, self.params, self.battery.remaining_pct(), self._ekf_healthy,
+                                self._ekf_reasons, self.flying, self._est_p, self.ex.fence):
+            if isinstance(ev, Trigger):
+                self._failsafe(ev.key, ev.cause, ev.action)
+            elif ev.text:
+                self._say(ev.text, SEV_NOTICE)
 
     def _failsafe(self, key: str, cause: str, action: FsAction) -> None:
-        self._fs_fired.add(key)
-        self.failsafe = cause
+        """Announce and act.  An estimator failsafe whose action is RTL lands instead (returning needs a
+        good position estimate)."""
         if not self.flying:
             if self.armed and action != FsAction.NONE:
                 self._say(f"Failsafe: {cause}: disarming on the ground", SEV_CRITICAL)
@@ -967,7 +824,7 @@ class Navigator:
         e = self._est_p
         tgt = self._target_sp
         head = self.tasks[0] if self.tasks else None
-        goal = head.target if head is not None and head.kind in ("goto", "takeoff") else tgt
+        goal = head.target if head is not None and head.kind in ("goto", "takeoff", "seek") else tgt
         if goal is not None:
             dn, de = goal[0] - e[0], goal[1] - e[1]
             dist, bearing = math.hypot(dn, de), math.atan2(de, dn)
@@ -983,12 +840,12 @@ class Navigator:
             t_us=int(round(self.t * 1e6)), armed=self.armed, mode=self.mode, landed_state=self.landed_state(),
             position_ned=e, velocity_ned=self._est_v, attitude_q=self._est_q, rates_frd=self._est_w,
             target_ned=tgt, wp_distance_m=dist, target_bearing_rad=bearing,
-            mission_seq=max(self.seq, 0), mission_count=len(self.items), mission_state=self.mission_state,
+            mission_seq=max(self.ex.seq, 0), mission_count=len(self.ex.items), mission_state=self.ex.state,
             battery_remaining_pct=bat.remaining_pct(), battery_voltage_v=bat.voltage_v,
             battery_current_a=bat.current_a, battery_consumed_wh=bat.consumed_wh,
             ekf_healthy=healthy, ekf_flags=self._ekf_flags, ekf_variances=self._ekf_var,
             sensors_present=present, sensors_enabled=present, sensors_health=health,
-            prearm_ok=ok, failsafe=self.failsafe, speed_mps=self.speed,
+            prearm_ok=ok, failsafe=self.fs.active, speed_mps=self.speed,
             extra={"battery_power_w": bat.power_w, "battery_consumed_mah": bat.consumed_mah,
                    "camera_enabled": not self._camera_off})
 

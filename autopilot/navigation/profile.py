@@ -181,3 +181,46 @@ class YawMove:
     def at(self, t: float) -> float:
         s = self.prof.at(t - self.t0)[0]
         return self.y0 + math.copysign(s, self.dy)
+
+
+class Seek:
+    """Toward a target that may move (streamed GUIDED position setpoints), from any current velocity: each
+    step the wanted velocity points at the target with the speed min(v_max, sqrt(2 k a d), d / tau) (so it
+    can always stop in the distance left), and the velocity slews to it at ``acc``; arrives at rest.  Speed
+    limits per direction as ``Leg``."""
+
+    TAU = 1.0          # s: final approach time constant
+    K = 0.7            # braking margin on the deceleration
+
+    def __init__(self, t0: float, p0: Vec, v0: Vec, target: Vec, v_h: float, v_up: float, v_dn: float,
+                 acc: float):
+        self.track = VelocityTrack(t0, p0, v0, acc)
+        self.v_h, self.v_up, self.v_dn, self.acc = v_h, v_up, v_dn, acc
+        self.t_end = math.inf
+        self.set_target(target)
+
+    def set_target(self, target: Vec) -> None:
+        self.end = self.p = (float(target[0]), float(target[1]), float(target[2]))
+        self.arrived = False
+
+    def at(self, t: float) -> Sample:
+        tr = self.track
+        if self.arrived:
+            return self.end, ZERO, ZERO
+        d = [self.end[i] - tr.p[i] for i in range(3)]
+        dist = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        sp = math.sqrt(tr.v[0] ** 2 + tr.v[1] ** 2 + tr.v[2] ** 2)
+        if dist < 1e-3 and sp < 1e-2:
+            self.arrived = True
+            self.t_end = t
+            return self.end, ZERO, ZERO
+        if dist > 1e-9:
+            u = (d[0] / dist, d[1] / dist, d[2] / dist)
+            h = math.hypot(u[0], u[1])
+            vz = self.v_dn if u[2] > 0 else self.v_up
+            vmax = min(self.v_h / h if h > 1e-9 else math.inf, vz / abs(u[2]) if abs(u[2]) > 1e-9 else math.inf)
+            s = min(vmax, math.sqrt(2.0 * self.K * self.acc * dist), dist / self.TAU)
+            tr.target = [u[0] * s, u[1] * s, u[2] * s]
+        else:
+            tr.target = [0.0, 0.0, 0.0]
+        return tr.at(t)

@@ -1,0 +1,103 @@
+"""Failsafe monitoring: when each failsafe fires (once per episode) and clears, on simulation time.
+
+The monitor judges; the navigator acts (``Navigator._failsafe``: announce with a STATUSTEXT naming the cause,
+then the parameter's ``FsAction``).  Causes and their action parameters:
+
+- GCS link lost (``FS_GCS_ENABLE``): the endpoint judges the link on the wall clock (ground stations beat on
+  wall-clock time; at --speedup 0 a simulation-time timeout would fire falsely) and calls ``gcs_link``;
+  the monitor turns the edge into a trigger at the next step.
+- battery low / critical (``FS_BATT_ENABLE`` / ``FS_BATT_CRT_ACT``) below BATT_LOW_PCT / BATT_CRT_PCT.
+- estimator unhealthy (``FS_EKF_ACTION``) for ``EKF_FS_DELAY`` s (ArduCopter waits 1 s).
+- geofence (``FENCE_ACTION``): height above FENCE_ALT_MAX, distance from home beyond FENCE_RADIUS, or a fence
+  zone uploaded as fence items; re-armed once back inside by ``FENCE_HYSTERESIS``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from .params import FsAction
+
+EKF_FS_DELAY = 1.0         # s unhealthy before the failsafe
+FENCE_HYSTERESIS = 1.0     # m back inside before a fence breach can trigger again
+
+
+class Trigger(NamedTuple):
+    key: str               # gcs | batt_low | batt_crit | ekf | fence
+    cause: str             # named in the STATUSTEXT
+    action: FsAction
+
+
+class Cleared(NamedTuple):
+    key: str
+    text: str              # announced ("" = silent)
+
+
+class FailsafeMonitor:
+    def __init__(self) -> None:
+        self.fired: set[str] = set()
+        self.active = ""                    # cause of the latest failsafe still in force
+        self._gcs_lost = False
+        self._gcs_pending = False
+        self._ekf_bad_since: float | None = None
+        self._fence_breached = False
+
+    def gcs_link(self, lost: bool) -> None:
+        if bool(lost) != self._gcs_lost:
+            self._gcs_lost = bool(lost)
+            self._gcs_pending = True
+
+    def _clear(self, key: str, prefix: str, text: str, out: list) -> None:
+        self.fired.discard(key)
+        if self.active.startswith(prefix):
+            self.active = ""
+        out.append(Cleared(key, text))
+
+    def check(self, t: float, params, battery_pct: float, ekf_healthy: bool, ekf_reasons: tuple,
+              flying: bool, est_p: tuple, fence) -> list:
+        """Triggers and clearances at time ``t`` (s); a trigger fires once until its cause clears."""
+        P = params
+        out: list = []
+        if self._gcs_pending:
+            self._gcs_pending = False
+            if self._gcs_lost:
+                out.append(Trigger("gcs", "GCS link lost", FsAction(int(P.fs_gcs_enable))))
+            elif "gcs" in self.fired:
+                self._clear("gcs", "GCS link lost", "GCS link regained", out)
+        if battery_pct < P.batt_crit_pct and "batt_crit" not in self.fired:
+            out.append(Trigger("batt_crit", f"battery critical {battery_pct:.0f} %", FsAction(int(P.fs_batt_crit))))
+        elif battery_pct < P.batt_low_pct and "batt_low" not in self.fired:
+            out.append(Trigger("batt_low", f"battery low {battery_pct:.0f} %", FsAction(int(P.fs_batt_enable))))
+        if not ekf_healthy:
+            if self._ekf_bad_since is None:
+                self._ekf_bad_since = t
+            if t - self._ekf_bad_since >= EKF_FS_DELAY and "ekf" not in self.fired:
+                why = ", ".join(ekf_reasons)
+                out.append(Trigger("ekf", "estimator unhealthy" + (f" ({why})" if why else ""),
+                                   FsAction(int(P.fs_ekf_action))))
+        else:
+            self._ekf_bad_since = None
+            if "ekf" in self.fired:
+                self._clear("ekf", "estimator unhealthy", "Estimator healthy again", out)
+        if P.fence_enable and flying:
+            n, e, d = est_p
+            h, r = -d, math.hypot(n, e)
+            if h > P.fence_alt_max:
+                why = f"altitude {h:.1f} m > FENCE_ALT_MAX {P.fence_alt_max:g} m"
+            elif r > P.fence_radius:
+                why = f"{r:.0f} m from home > FENCE_RADIUS {P.fence_radius:g} m"
+            else:
+                why = fence.breach(n, e)
+            if why and not self._fence_breached:
+                self._fence_breached = True
+                out.append(Trigger("fence", f"geofence breach: {why}", FsAction(int(P.fence_action))))
+            elif (not why and self._fence_breached and h < P.fence_alt_max - FENCE_HYSTERESIS
+                  and r < P.fence_radius - FENCE_HYSTERESIS):
+                self._fence_breached = False
+                self._clear("fence", "geofence", "", out)
+        for tr in out:
+            if isinstance(tr, Trigger):
+                self.fired.add(tr.key)
+                self.active = tr.cause
+        return out
