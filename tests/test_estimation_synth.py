@@ -175,8 +175,10 @@ class SensorSpec:
     accel_bias: tuple[float, float, float] = (0.05, -0.04, 0.03)        # m/s^2 turn-on
     range_rate: float = 50.0
     range_noise: float = 0.025
-    range_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame_rate: float = 30.0
+    imu_offset: tuple[float, float, float] = (0.02, 0.01, 0.03)         # from the CoM, body FRD
+    range_offset: tuple[float, float, float] = (0.0, 0.03, 0.08)
+    cam_offset: tuple[float, float, float] = (0.03, 0.0, 0.08)
+    frame_rate: float = 1.0 / 0.034          # 29.4 Hz: 17 periods of 2 ms (as the simulated camera)
     flow_noise: float = 6.5e-3               # rad/s per axis at 30 Hz (data)
     flow_latency: float = 0.040              # s after the end of the capture interval (>= one frame)
     pipeline_gyro_noise: float = 2e-5        # rad per frame
@@ -221,7 +223,11 @@ def make_stream(traj: Trajectory | None = None, spec: SensorSpec | None = None, 
     tm = t - 0.5 * dt
     _, _, am = traj.kin(tm)
     Rm = quat_to_dcm(traj.quat(tm))
-    f_n = am - np.array([0.0, 0.0, g])
+    # lever arm: acceleration of the IMU point p + R r by a central second difference of R(t) r
+    r_imu = np.array(spec.imu_offset)
+    hh = 1e-3
+    lever = (quat_to_dcm(traj.quat(tm + hh)) @ r_imu - 2 * Rm @ r_imu + quat_to_dcm(traj.quat(tm - hh)) @ r_imu) / hh**2
+    f_n = am + lever - np.array([0.0, 0.0, g])
     accel = np.einsum("nji,nj->ni", Rm, f_n)
     gyro = gyro + np.array(spec.gyro_bias) * k + rng.normal(0, spec.gyro_noise * math.sqrt(spec.imu_rate),
                                                             gyro.shape) * k
@@ -258,8 +264,9 @@ def make_stream(traj: Trajectory | None = None, spec: SensorSpec | None = None, 
     ps, vs, _ = traj.kin(ts)
     Rs = quat_to_dcm(traj.quat(ts))
     om = traj.rates(ts)
-    vb = np.einsum("fsji,fsj->fsi", Rs, vs)
-    dist = (0.0 - ps[..., 2]) / Rs[..., 2, 2]
+    rc = np.array(spec.cam_offset)
+    vb = np.einsum("fsji,fsj->fsi", Rs, vs) + np.cross(om, rc)          # camera velocity, body axes
+    dist = (0.0 - ps[..., 2] - Rs[..., 2, :] @ rc) / Rs[..., 2, 2]
     th = om.sum(axis=1) * (Tf / sub)[:, None]
     fx = (om[..., 0] - vb[..., 1] / dist).sum(axis=1) * Tf / sub + rng.normal(0, 1, nf) * spec.flow_noise * Tf * k
     fy = (om[..., 1] + vb[..., 0] / dist).sum(axis=1) * Tf / sub + rng.normal(0, 1, nf) * spec.flow_noise * Tf * k
@@ -374,19 +381,23 @@ def test_noise_free_imu_integrates_to_truth():
     traj = Trajectory()
     s = make_stream(traj, noise=False)
     imu = [x for x in s.samples if type(x) is ImuSample]
+    r = np.array(s.spec.imu_offset)
     p0, v0, _ = traj.kin(np.array([0.0]))
     st = np.zeros(10)
-    st[0:3] = p0[0]
     st[6:10] = traj.quat(np.array([0.0]))[0]
+    st[0:3] = p0[0] + quat_to_dcm(st[6:10]) @ r              # the IMU point, at rest
     t_end = 30.0
     for x in imu:
         if x.t_us * 1e-6 > t_end:
             break
         K._strapdown(st, 6, G_MARS, *x.gyro, *x.accel, 0.002)
     pT, vT, _ = traj.kin(np.array([t_end]))
-    assert att_error_deg(traj.quat(np.array([t_end]))[0], st[6:10]) < 0.02
-    assert np.linalg.norm(st[3:6] - vT[0]) < 0.01
-    assert np.linalg.norm(st[0:3] - pT[0]) < 0.1
+    qT = traj.quat(np.array([t_end]))[0]
+    RT = quat_to_dcm(qT)
+    w = traj.rates(np.array([t_end]))[0]
+    assert att_error_deg(qT, st[6:10]) < 0.02
+    assert np.linalg.norm(st[3:6] - (vT[0] + RT @ np.cross(w, r))) < 0.01
+    assert np.linalg.norm(st[0:3] - (pT[0] + RT @ r)) < 0.25          # 30 s open loop
 
 
 def test_synthetic_flow_signs():

@@ -555,6 +555,20 @@ def test_sensor_parameters_are_data():
     assert desc["imu_gyro_range"]["units"] == "rad/s" and "data" in desc["imu_gyro_range"]["source"]
 
 
+def test_ekf_knows_the_simulated_mounting_and_frame_period():
+    """The flight software's vehicle-design knowledge (EkfParams) matches what the simulator mounts:
+    sensor positions from the centre of mass and the camera frame period."""
+    from autopilot.core import CONTROL_PERIOD_US
+    from autopilot.estimation import EkfParams
+
+    s, e = SensorParams(), EkfParams()
+    for sensor, ekf in (("imu", "imu"), ("range", "rng"), ("cam", "cam")):
+        for ax in "xyz":
+            assert getattr(e, f"{ekf}_pos_{ax}") == getattr(s, f"{sensor}_pos_{ax}"), (sensor, ax)
+    assert e.frame_period == pytest.approx(s.cam_period_ticks * CONTROL_PERIOD_US * 1e-6, abs=1e-12)
+    assert e.imu_dt == pytest.approx(CONTROL_PERIOD_US * 1e-6, abs=1e-12)
+
+
 def test_suite_on_the_trimmed_plant_in_hover(plant, flight, trimmed):
     """The real model's derivative in trimmed hover: accelerometer = -R^T g, range = slant height, no flow."""
     v, e = flight

@@ -199,8 +199,12 @@ class NavFilter:
                 self._ground_log.append((self._t_now, on_ground))
 
     def set_camera_enabled(self, enabled: bool) -> None:
-        """Camera samples are used only while enabled (Ingenuity ignored them in the final descent)."""
-        self._camera = bool(enabled)
+        """Camera samples are used only while enabled (Ingenuity ignored them in the final descent).
+        Re-enabling restarts the camera time checks' references (a new stream)."""
+        enabled = bool(enabled)
+        if enabled and not self._camera and self._reset_done:
+            self._tc.restart()
+        self._camera = enabled
 
     # ------------------------------------------------------------------ input
     def handle(self, sample) -> None:

@@ -28,6 +28,7 @@ def _p(default: float, units: str, lo: float, hi: float, source: str, mav: str) 
 
 
 _DEG = math.pi / 180.0
+_VEH = "vehicle design (estimate, body FRD from the CoM; the simulated sensors use the same): "
 
 
 @dataclass(frozen=True)
@@ -48,9 +49,9 @@ class EkfParams:
                           "data 0.007 deg/s/rtHz (1.22e-4) x2.5 for scale factor and vibration", "GYR_NOISE")
     acc_noise: float = _p(4.0e-3, "m/s^2/rtHz", 1e-6, 1.0,
                           "data 180 ug/rtHz (1.77e-3) x2.3 for scale factor and vibration", "ACC_NOISE")
-    gyr_bias_rw: float = _p(2.0e-5, "rad/s^2/rtHz", 0.0, 0.01, "tuning (BMI-160 class bias instability)",
+    gyr_bias_rw: float = _p(4.0e-5, "rad/s^2/rtHz", 0.0, 0.01, "tuning (BMI-160 class bias instability)",
                             "GYR_B_RW")
-    acc_bias_rw: float = _p(3.0e-4, "m/s^3/rtHz", 0.0, 0.1, "tuning (BMI-160 class bias instability)",
+    acc_bias_rw: float = _p(5.0e-4, "m/s^3/rtHz", 0.0, 0.1, "tuning (BMI-160 class bias instability)",
                             "ACC_B_RW")
     # --- initial uncertainty (1 sigma)
     pos_init_sd: float = _p(0.02, "m", 1e-4, 100.0, "tuning: position given at reset", "POS_I_SD")
@@ -64,15 +65,15 @@ class EkfParams:
     acc_bias_init_sd: float = _p(0.3, "m/s^2", 1e-4, 5.0, "data: zero-g offset up to 40 mg (0.39 m/s^2)",
                                  "AB_I_SD")
     # --- mounting (body FRD, from the centre of mass; the filter navigates the IMU point)
-    imu_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_X")
-    imu_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_Y")
-    imu_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: IMU position (FRD) from the centre of mass", "IMU_POS_Z")
-    rng_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_X")
-    rng_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_Y")
-    rng_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: rangefinder position (FRD) from the CG", "RNG_POS_Z")
-    cam_pos_x: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_X")
-    cam_pos_y: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_Y")
-    cam_pos_z: float = _p(0.0, "m", -1.0, 1.0, "vehicle: camera position (FRD) from the CG", "CAM_POS_Z")
+    imu_pos_x: float = _p(0.02, "m", -1.0, 1.0, _VEH + "IMU forward of the CoM", "IMU_POS_X")
+    imu_pos_y: float = _p(0.01, "m", -1.0, 1.0, _VEH + "IMU right of the CoM", "IMU_POS_Y")
+    imu_pos_z: float = _p(0.03, "m", -1.0, 1.0, _VEH + "IMU below the CoM", "IMU_POS_Z")
+    rng_pos_x: float = _p(0.0, "m", -1.0, 1.0, _VEH + "rangefinder on the fuselage bottom", "RNG_POS_X")
+    rng_pos_y: float = _p(0.03, "m", -1.0, 1.0, _VEH + "rangefinder on the fuselage bottom", "RNG_POS_Y")
+    rng_pos_z: float = _p(0.08, "m", -1.0, 1.0, _VEH + "fuselage bottom 8 cm below the CoM", "RNG_POS_Z")
+    cam_pos_x: float = _p(0.03, "m", -1.0, 1.0, _VEH + "nadir camera on the fuselage bottom", "CAM_POS_X")
+    cam_pos_y: float = _p(0.0, "m", -1.0, 1.0, _VEH + "nadir camera on the fuselage bottom", "CAM_POS_Y")
+    cam_pos_z: float = _p(0.08, "m", -1.0, 1.0, _VEH + "fuselage bottom 8 cm below the CoM", "CAM_POS_Z")
     # --- rangefinder
     rng_noise: float = _p(0.03, "m", 1e-4, 2.0, "data: LIDAR-Lite v3 +-2.5 cm, plus flat-ground error",
                           "RNG_NOISE")
@@ -99,7 +100,9 @@ class EkfParams:
                               "FLOW_MAXR")
     flow_timeout: float = _p(0.5, "s", 0.05, 60.0, "tuning: no accepted flow for this long -> unhealthy",
                              "FLOW_TOUT")
-    frame_period: float = _p(1.0 / 30.0, "s", 1e-3, 1.0, "data: 30 frames/s in flight", "FRAME_T")
+    frame_period: float = _p(0.034, "s", 1e-3, 1.0,
+                             "data: 30 frames/s in flight; 34 ms = 17 control periods (the nearest whole number "
+                             "of 2 ms ticks, as the simulated pipeline runs)", "FRAME_T")
     # --- camera time checks (Flight 6)
     tchk_period_tol: float = _p(0.25, "frames", 0.01, 0.5,
                                 "tuning: stamp interval must be a whole number of frames within this", "TC_PER_TOL")
@@ -112,6 +115,9 @@ class EkfParams:
     tchk_llr: float = _p(40.0, "-", 1.0, 1e4,
                          "tuning: log-likelihood ratio (x2) of a one-frame shift that latches a time fault "
                          "(false-alarm tail ~sqrt(40) = 6.3 sigma)", "TC_LLR")
+    tchk_resync: float = _p(0.5, "s", 0.05, 60.0,
+                            "tuning: a camera gap longer than this (or re-enabling it) restarts the sequence "
+                            "and latency references (a new stream, not a stamp error)", "TC_RESYNC")
     tchk_gyr_sd: float = _p(5.0e-4, "rad", 1e-6, 0.1,
                             "tuning: pipeline gyro integral vs IMU integral per frame (offset removed)", "TC_GYR_SD")
     tchk_max_reject: float = _p(3.0, "count", 1.0, 1000.0,
@@ -124,7 +130,8 @@ class EkfParams:
     lvl_acc_noise: float = _p(0.05, "m/s^2", 1e-4, 5.0,
                               "tuning: mean accel over gnd_period, vibration with rotors spinning", "LVL_NOISE")
     zvel_noise: float = _p(0.02, "m/s", 1e-4, 5.0, "tuning: feet on regolith", "ZVEL_NOISE")
-    zrate_noise: float = _p(3.0e-3, "rad/s", 1e-5, 1.0, "tuning: mean gyro over gnd_period on the ground",
+    zrate_noise: float = _p(1.0e-3, "rad/s", 1e-5, 1.0, "tuning: mean gyro over gnd_period on the ground (white "
+                            "noise alone 3.9e-4 at 0.1 s), x2.5 for vibration",
                             "ZRATE_NOISE")
     gnd_period: float = _p(0.1, "s", 0.01, 1.0,
                            "tuning: ground aiding fused on means over this interval (EKF2 fuses zero "

@@ -8,7 +8,9 @@ each counted separately:
 1. Sequence (at arrival): stamps must increase by a whole number of frame periods (within
    ``tchk_period_tol`` frames).  A repeated stamp, a stamp that goes back, or a non-integer step is
    rejected; more than ``tchk_max_reject`` of them within ``tchk_window`` samples latch a fault.  A gap of
-   k > 1 periods is a legitimately lost frame (counted as ``gaps``, accepted).
+   k > 1 periods is a legitimately lost frame (counted as ``gaps``, accepted).  A gap longer than
+   ``tchk_resync`` (camera lost over low texture or out of range) or re-enabling the camera restarts the
+   references: that is a new stream, not a shifted one.
 2. Latency (at arrival): arrival time (the newest IMU stamp when the sample is handled) minus capture
    stamp must stay within ``tchk_lat_tol`` frames of its running reference.  A stamp shifted by one frame
    changes it by one frame: such samples are rejected; ``tchk_lat_n`` in a row latch a fault.
@@ -50,6 +52,7 @@ class TimeCheckStatus(NamedTuple):
     latency: int
     imu_mismatch: int            # samples rejected because the IMU test has latched
     gaps: int                    # legitimate lost frames (accepted)
+    restarts: int                # stream restarts (camera re-enabled, or a gap over tchk_resync)
     llr: float                   # current IMU-consistency statistic (shift vs claimed)
     latency_ref_s: float
 
@@ -70,7 +73,7 @@ class CameraTimeCheck:
         self.fault_reason = ""
         self.fault_t_us = -1
         self.failures = self.dup = self.out_of_order = self.period = self.latency = 0
-        self.imu_mismatch = self.gaps = 0
+        self.imu_mismatch = self.gaps = self.restarts = 0
         self.llr = 0.0
 
     @property
@@ -82,6 +85,18 @@ class CameraTimeCheck:
             self.fault_reason = reason
             self.fault_t_us = t_us
 
+    def restart(self) -> None:
+        """The camera stream starts again (re-enabled, or after a long gap): forget the sequence, latency
+        and IMU-window references (a latched fault stays)."""
+        self.restarts += 1
+        self.last_stamp = None
+        self.lat_ref = None
+        self.lat_run = 0
+        self._seq_fail.clear()
+        self._win.clear()
+        self._sums[:] = 0.0
+        self._offset = None
+
     def on_arrival(self, stamp_us: int, arrival_us: int) -> bool:
         """Sequence and latency tests.  True if the sample may be used."""
         if not self.enabled:
@@ -92,6 +107,8 @@ class CameraTimeCheck:
                 self.imu_mismatch += 1
             return False
         ok = True
+        if self.last_stamp is not None and abs(stamp_us - self.last_stamp) > self.p.tchk_resync * 1e6:
+            self.restart()
         if self.last_stamp is not None:
             step = stamp_us - self.last_stamp
             if step == 0:
@@ -160,4 +177,4 @@ class CameraTimeCheck:
     def snapshot(self) -> TimeCheckStatus:
         return TimeCheckStatus(self.enabled, self.fault, self.fault_reason, self.fault_t_us, self.failures,
                                self.dup, self.out_of_order, self.period, self.latency, self.imu_mismatch,
-                               self.gaps, self.llr, float("nan") if self.lat_ref is None else self.lat_ref)
+                               self.gaps, self.restarts, self.llr, float("nan") if self.lat_ref is None else self.lat_ref)
