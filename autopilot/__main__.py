@@ -2,7 +2,7 @@
 
     python -m autopilot [--instance N] [--controller baseline|nonlinear] [--vehicle V] [--feedback truth|ekf]
                         [--trajectory FILE | --check hover] [--airborne] [--gain LOOP.FIELD=VALUE ...]
-                        [--gcs udp:127.0.0.1:14550] [--log DIR] [--record FILE.npz]
+                        [--gcs udp:127.0.0.1:14550] [--log DIR] [--params FILE] [--record FILE.npz]
 
 It connects to the simulator on TCP 127.0.0.1:(4560 + instance) (retrying, bounded), sysid 1 + instance,
 and runs one loop per control tick: receive the tick's samples (``HilLink.recv_tick``; HIL_SENSOR's time is
@@ -17,6 +17,11 @@ What it flies:
 - ``--check hover``: armed, a built-in take-off to 3 m, hover, 4 m square, land; exits 0 once landed, 1
   with the reason otherwise (the estimate strays > 5 m from the setpoint or tilts > 45 deg, or no
   touchdown within 20 s of the planned one).
+
+Parameters (with ``--gcs``): the vehicle's MAVLink parameter table (``autopilot.params``) is loaded from
+``--params FILE`` (else ``DIR/params.parm`` under ``--log DIR``) at start, before the controller, the estimator
+and the navigator are built from it, and written back on every accepted PARAM_SET and on
+MAV_CMD_PREFLIGHT_STORAGE (p1 = 1).  A bad parameter file or GCS address is a one-line error, exit 2.
 
 Exit status: 0 when the run ended normally (landed after ``--check``, or the simulator ended the run),
 1 with ``error: autopilot: <reason>`` when the link is lost or the check fails, 2 for a bad flag.
@@ -97,18 +102,58 @@ class HoverCheck:
         return None
 
 
-def make_gcs(address: str, core, instance: int, home):
-    """The GCS endpoint and the navigator it commands (issue 8), or an AutopilotError saying what is missing.
-    Returns (endpoint, guidance)."""
+def param_file(args) -> str | None:
+    """Where the vehicle's parameters live: ``--params FILE``, else ``DIR/params.parm`` under ``--log DIR``,
+    else nowhere (values reset at every start; PREFLIGHT_STORAGE says so)."""
+    from pathlib import Path
+
+    if args.params:
+        return args.params
+    if args.log:
+        return str(Path(args.log) / "params.parm")
+    return None
+
+
+def make_store(args, gains):
+    """The vehicle's parameter table (GCS endpoint, navigator, EKF, controller gains ``gains``), with the
+    parameter file loaded when there is one (a ParamFileError, all or nothing, is a one-line exit 2)."""
+    from .params import vehicle_param_store
+
+    store = vehicle_param_store(gains=gains, controller=args.controller, vehicle=args.vehicle)
+    path = param_file(args)
+    if path is not None:
+        n = store.load(path)       # a missing file is fine: it is created at the first change
+        print(f"autopilot: parameters: {path} ({n} values loaded)", file=sys.stderr, flush=True)
+    return store
+
+
+def make_gcs(address: str, core, instance: int, home, store, rebuild_controller):
+    """The GCS endpoint and the navigator it commands (issue 8), every parameter owner bound to ``store``:
+    the navigator (``nav``, in force at once), the controller gains (``gains``: a new controller while
+    disarmed, refused while armed) and the estimator (``ekf``: saved, in force at the next start, as the
+    filter is initialised once on the launch pad).  Returns (endpoint, guidance)."""
     try:
         from .gcs.endpoint import GcsEndpoint
+        from .gcs.mavio import mavlink
         from .navigation import Navigator  # type: ignore[attr-defined]
-        from .params import vehicle_param_store
     except ImportError as exc:
         raise AutopilotError(f"--gcs: the ground-station endpoint is not available in this build ({exc})") from None
-    nav = Navigator(core, home=home)                         # the navigator is the core's Guidance
-    params = vehicle_param_store()
-    gcs = GcsEndpoint(nav, params, out=address, sysid=1 + instance, home=home)
+    nav = Navigator(core, params=store.instance("nav") if "nav" in store.components() else None, home=home)
+    gcs = GcsEndpoint(nav, store, out=address, sysid=1 + instance, home=home)   # AddressError: exit 2
+    comps = store.components()
+    if "nav" in comps:
+        store.bind("nav", nav.set_params)
+    if "gains" in comps:
+        def apply_gains(gains) -> None:
+            if nav.armed or core.armed:
+                raise ValueError("controller gains change only while disarmed")
+            core.controller = rebuild_controller(gains)
+        store.bind("gains", apply_gains)
+    if "ekf" in comps:
+        def ekf_note(spec, _value) -> None:
+            if spec.component == "ekf":
+                gcs.announce(mavlink.MAV_SEVERITY_NOTICE, f"{spec.name}: saved, applies at the next start")
+        store.on_change(ekf_note)
     return gcs, nav
 
 
@@ -139,16 +184,22 @@ def run(args) -> int:
     from .hover_model import HoverModel
 
     model = HoverModel.load(args.vehicle)
-    ctrl = make_controller(args.controller, model, override_gains(default_gains(args.controller, args.vehicle),
-                                                                  args.gain))
+    gains = override_gains(default_gains(args.controller, args.vehicle), args.gain)
+    store = None
+    if args.gcs:
+        store = make_store(args, gains)
+        gains = store.instance("gains")            # the parameter file's gains (--gain applied under it)
+    ctrl = make_controller(args.controller, model, gains)
     traj = land_at = None
     if args.trajectory:
         traj, land_at = Trajectory.load(args.trajectory)
-    core = build_core(model, ctrl, None, args.feedback)
+    ekf_params = store.instance("ekf") if store is not None and "ekf" in store.components() else None
+    core = build_core(model, ctrl, None, args.feedback, ekf_params=ekf_params)
     home = Home(*args.home)
     gcs = None
     if args.gcs:
-        gcs, guidance = make_gcs(args.gcs, core, args.instance, home)
+        gcs, guidance = make_gcs(args.gcs, core, args.instance, home, store,
+                                 lambda g: make_controller(args.controller, model, g))
         core.guidance = guidance
     link = HilLink(port=BASE_PORT + args.instance, sysid=1 + args.instance,
                    connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout)
@@ -245,9 +296,11 @@ def main(argv=None) -> int:
     from .control.base import ControllerError, controller_names
     from .control.gains import GainError
     from .core import FEEDBACKS
+    from .gcs.mavio import AddressError
     from .geodesy import JEZERO_HOME
     from .guidance.trajectory import TrajectoryError
     from .hover_model import HoverModelError
+    from .params import ParamFileError
 
     class Parser(argparse.ArgumentParser):
         def error(self, message: str):
@@ -268,7 +321,10 @@ def main(argv=None) -> int:
     ap.add_argument("--gcs", default=None, metavar="ADDRESS", help="GCS endpoint, e.g. udp:127.0.0.1:14550")
     ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
                     help="home for the GCS endpoint")
-    ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/autopilot.npz (the core's record)")
+    ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/autopilot.npz (the core's record); "
+                    "with --gcs the parameters live in DIR/params.parm unless --params says otherwise")
+    ap.add_argument("--params", default=None, metavar="FILE", help="with --gcs: the vehicle's parameter file "
+                    "(NAME,VALUE lines), loaded at start and written on every accepted PARAM_SET / PREFLIGHT_STORAGE")
     ap.add_argument("--record", default=None, metavar="FILE.npz", help="the core's record to this file")
     ap.add_argument("--connect-timeout", type=float, default=20.0, help="wall s to reach the simulator")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of simulator silence = link lost")
@@ -285,6 +341,8 @@ def main(argv=None) -> int:
             raise AutopilotError(f"unknown check {args.check!r}: choose one of {', '.join(CHECKS)}")
         if args.check and args.trajectory:
             raise AutopilotError("--check and --trajectory exclude each other")
+        if args.params and not args.gcs:
+            raise AutopilotError("--params needs --gcs (the parameter table is the ground station's)")
         for name, val in (("--connect-timeout", args.connect_timeout), ("--link-timeout", args.link_timeout)):
             if not (math.isfinite(val) and val > 0):
                 raise AutopilotError(f"{name} must be > 0 s, got {val}")
@@ -300,7 +358,8 @@ def main(argv=None) -> int:
             Trajectory.load(args.trajectory)
         signal.signal(signal.SIGTERM, _sigterm)
         return run(args)
-    except (AutopilotError, ControllerError, GainError, HoverModelError, TrajectoryError, OSError) as exc:
+    except (AutopilotError, ControllerError, GainError, HoverModelError, TrajectoryError, AddressError,
+            ParamFileError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

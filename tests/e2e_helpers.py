@@ -33,8 +33,9 @@ BIN = Path(sys.executable).parent
 mav = mavutil.mavlink
 ENV = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1", MAVLINK20="1")
 LANDED_ON_GROUND = mav.MAV_LANDED_STATE_ON_GROUND
-# the default mission's shape (missions/default.plan): north, east (m from home), height above home (m)
-SQUARE = [(10.0, 0.0, 3.0), (10.0, 10.0, 4.0), (0.0, 10.0, 4.0), (0.0, 0.0, 3.0)]
+# the default mission's shape (missions/default.plan) at half its size, to keep each e2e flight short
+# (~45 s simulated): north, east (m from home), height above home (m)
+SQUARE = [(5.0, 0.0, 3.0), (5.0, 5.0, 4.0), (0.0, 5.0, 4.0), (0.0, 0.0, 3.0)]
 TAKEOFF_M = 3.0
 TOL_M = 0.5                                # issue 8: waypoints and landing within 0.5 m horizontally
 
@@ -433,3 +434,49 @@ def sim_reach_report(reached, targets: dict[int, tuple[float, float]], truth: Tr
             tr = horiz(truth.at(t_s), targets[seq]) if truth is not None else None
             rows[seq] = (seq, horiz(ned, targets[seq]), tr)
     return [rows.get(s, (s, None, None)) for s in sorted(targets)]
+
+
+def wpl_mission(home, takeoff_m: float = TAKEOFF_M, points=SQUARE, hold_s: float = 1.0) -> tuple[str, dict]:
+    """The square as a QGC WPL 110 file (what MAVProxy ``wp load`` reads: home at seq 0, NAV_TAKEOFF, one
+    NAV_WAYPOINT per point, NAV_LAND here) and the waypoint targets {seq: (north, east)} in m from home."""
+    lat0, lon0, alt0 = home
+    lines = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat0:.8f}\t{lon0:.8f}\t{alt0:.3f}\t1",
+             f"1\t0\t3\t22\t0\t0\t0\tnan\t0\t0\t{takeoff_m:.3f}\t1"]
+    targets = {}
+    for k, (n, e, h) in enumerate(points, start=2):
+        lat, lon = geo.offset_to_latlon(home, n, e)
+        lines.append(f"{k}\t0\t3\t16\t{hold_s:g}\t0\t0\tnan\t{lat:.8f}\t{lon:.8f}\t{h:.3f}\t1")
+        targets[k] = geo.latlon_to_offset(home, round(lat, 8), round(lon, 8))
+    lines.append(f"{len(points) + 2}\t0\t3\t21\t0\t0\t0\tnan\t0\t0\t0\t1")
+    return "\n".join(lines) + "\n", targets
+
+
+def assert_mission_flown(reached, targets: dict[int, tuple[float, float]], truth: Truth, client: str,
+                         final_tm=None) -> list:
+    """Issue 8's pass rule: every waypoint reached (MISSION_ITEM_REACHED) within TOL_M horizontally, judged on
+    the flight record's truth at the simulation time of the report (and on the vehicle's telemetry, when
+    it was recorded), in mission order; touchdown within TOL_M of the last waypoint (truth).  Returns the
+    per-waypoint report."""
+    report = sim_reach_report(reached, targets, truth)
+    missing = [s for s, a, _ in report if a is None]
+    assert not missing, f"{client}: waypoints never reached: {missing} (reached {[r[0] for r in reached]})"
+    for seq, err_tm, err_truth in report:
+        if math.isfinite(err_tm):
+            assert err_tm < TOL_M, f"{client}: waypoint {seq}: {err_tm:.3f} m from it (telemetry) when reached"
+        assert err_truth < TOL_M, f"{client}: waypoint {seq}: {err_truth:.3f} m from it (truth) when reached"
+    seqs = [s for s, _, _ in reached if s in targets]
+    assert seqs == sorted(seqs), f"{client}: waypoints reached out of order: {seqs}"
+    last = targets[max(targets)]
+    if final_tm is not None:
+        assert horiz(final_tm, last) < TOL_M, f"{client}: at rest {final_tm} (telemetry) vs last waypoint {last}"
+    assert horiz(truth.final(), last) < TOL_M, f"{client}: touchdown {truth.final()} vs last waypoint {last}"
+    assert truth.max_height() > 3.0, f"{client}: never climbed to the 3-4 m legs"
+    assert truth.ned[-1, 2] > truth.ned[:, 2].min() + 2.5, f"{client}: not back on the ground"
+    return report
+
+
+def mavproxy_exe() -> str | None:
+    import shutil
+
+    exe = BIN / "mavproxy.py"
+    return str(exe) if exe.exists() else shutil.which("mavproxy.py")

@@ -261,3 +261,28 @@ def test_bind_hands_the_rebuilt_component_to_its_owner():
     assert got[-1] == Widget(speed=3.0)                                     # told of the restore
     with pytest.raises(ParamError, match="unknown component"):
         s.bind("nope", got.append)
+
+
+def test_preflight_storage_writes_and_reads_the_parameter_file(tmp_path):
+    """MAV_CMD_PREFLIGHT_STORAGE p1 = 1 writes every value to the store's file, p1 = 0 reads it back (a bad
+    file is refused with FAILED and the values in force kept), 2 is unsupported, NaN denied; without a
+    file the write FAILS with a reason."""
+    with Rig(store=widget_store()) as rig:
+        (ack,) = rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, 1)
+        assert ack.result == M.MAV_RESULT_FAILED
+        assert any("no parameter file" in m.text for m in rig.received if m.get_type() == "STATUSTEXT")
+    path = tmp_path / "params.parm"
+    store = widget_store()
+    store.load(path)
+    with Rig(store=store) as rig:
+        assert store.set("WID_SPEED", 4.0, save=False).ok and not path.exists()
+        (ack,) = rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, 1)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and "WID_SPEED,4\n" in path.read_text()
+        path.write_text(path.read_text().replace("WID_SPEED,4\n", "WID_SPEED,5.5\n"))
+        (ack,) = rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, 0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and store.get("WID_SPEED") == 5.5
+        path.write_text("WID_SPEED,oops\n")
+        (ack,) = rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, 0)
+        assert ack.result == M.MAV_RESULT_FAILED and store.get("WID_SPEED") == 5.5
+        assert [a.result for a in rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, 2)] == [M.MAV_RESULT_UNSUPPORTED]
+        assert [a.result for a in rig.command(M.MAV_CMD_PREFLIGHT_STORAGE, math.nan)] == [M.MAV_RESULT_DENIED]

@@ -416,3 +416,53 @@ def test_battery_model_voltage_and_hover_current():
     assert b.power(False, None) == NavParams().batt_p_avionics
     assert b.power(True, 1.2) > p > b.power(True, None)
     assert FsAction(2) == FsAction.RTL
+
+
+# ------------------------------------------------------------------ wiring facts the GCS endpoint consumes
+def test_home_event_once_and_home_in_the_status():
+    core = FakeCore(None)
+    nav = Navigator(core, NavParams(), HOME)
+    nav.update(0.0, state(), True)
+    nav.update(0.002, state(), True)
+    kinds = [e.kind for e in nav.drain_events()]
+    assert kinds.count("home") == 1
+    assert nav.status().extra["home"] is HOME
+
+
+def test_geofence_bit_present_enabled_with_fence_enable_unhealthy_on_breach():
+    fence = 0x100000          # MAV_SYS_STATUS_GEOFENCE
+    nav, _ = _flying(NavParams(fence_alt_max=3.5, fence_action=0.0))
+    st = nav.status()
+    assert st.sensors_present & fence and st.sensors_enabled & fence and st.sensors_health & fence
+    run(nav, 2.2, 2.4, st=state(p=(0.0, 0.0, -4.0)))         # 4 m up: above FENCE_ALT_MAX 3.5 m
+    assert any("geofence" in t for t in texts(nav))
+    st = nav.status()
+    assert st.sensors_present & fence and not st.sensors_health & fence
+    off, _ = make(NavParams(fence_enable=0.0))
+    st = off.status()
+    assert st.sensors_present & fence and not st.sensors_enabled & fence
+
+
+def test_nav_delay_holds_then_reports_reached():
+    """MAVSDK follows a MissionItem's loiter time with MAV_CMD_NAV_DELAY (93, frame 2, p1 seconds, p2-p4
+    -1): validated, held for p1 s at the current point, reported reached; a time-of-day delay is refused."""
+    nav, _ = make()
+    ok = MissionItem(seq=2, frame=2, command=93, param1=1.5, param2=-1, param3=-1, param4=-1)
+    assert nav.validate_item(ok).code == 0
+    assert nav.validate_item(MissionItem(seq=2, frame=2, command=93, param1=-1, param2=10)).code == 6
+    mission = [item(0, 22, h=3.0), item(1, 16, n=0.0, e=0.0, h=3.0, param2=0.5), ok,
+               item(3, 16, n=0.0, e=0.0, h=3.0)]
+    assert nav.set_mission(mission).code == 0
+    nav, _ = _flying(mode=Mode.GUIDED)
+    assert nav.set_mission(mission).code == 0
+    assert nav.set_mode(Mode.AUTO).code == 0
+    t, reached = 2.2, {}
+    st = state(p=(0.0, 0.0, REST_Z - 3.0))
+    while t < 30.0 and 3 not in reached:
+        t += 0.002
+        nav.update(t, st, False)
+        for e in nav.drain_events():
+            if e.kind == "item_reached":
+                reached.setdefault(e.seq, t)
+    assert 2 in reached and 3 in reached, reached
+    assert reached[2] - reached[1] >= 1.5 - 0.01

@@ -123,11 +123,12 @@ class CommandHandler:
     """Executes one normalised :class:`Cmd`; returns the ACK's Result."""
 
     def __init__(self, nav: VehicleCommands, home: Callable[[], Home], telemetry: TelemetryPort,
-                 takeoff_alt: Callable[[], float]):
+                 takeoff_alt: Callable[[], float], params: Any = None):
         self.nav = nav
         self.home = home
         self.telemetry = telemetry
         self.takeoff_alt = takeoff_alt
+        self.params = params            # the ParamStore, for MAV_CMD_PREFLIGHT_STORAGE
         c = mavlink
         self.table: dict[int, Callable[[Cmd], Result]] = {
             c.MAV_CMD_COMPONENT_ARM_DISARM: self._arm,
@@ -144,6 +145,7 @@ class CommandHandler:
             c.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_interval,
             c.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_interval,
             c.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
+            c.MAV_CMD_PREFLIGHT_STORAGE: self._storage,
         }
 
     def execute(self, cmd: Cmd) -> Result:
@@ -236,6 +238,33 @@ class CommandHandler:
         if not _nan(cmd.p1) and cmd.p1 != 1.0:
             return Result(ACCEPTED)          # p1 = 0: "do not send"
         self.telemetry.request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return Result(ACCEPTED)
+
+    def _storage(self, cmd: Cmd) -> Result:
+        """PREFLIGHT_STORAGE p1: 1 write every parameter to the store's file now, 0 read them back from it (all
+        or nothing); 2 (reset to defaults) is not supported.  p2 (mission storage) and the rest are ignored:
+        missions live in memory only.  (Accepted PARAM_SETs are also written at once, as ArduPilot does.)"""
+        from ..params import ParamFileError
+
+        store = self.params
+        if _nan(cmd.p1):
+            return Result(DENIED, "PREFLIGHT_STORAGE: no parameter action (0 read, 1 write)")
+        action = int(cmd.p1)
+        if action not in (0, 1):
+            return Result(UNSUPPORTED, f"PREFLIGHT_STORAGE: parameter action {cmd.p1:g} not supported "
+                                       "(0 read, 1 write)")
+        if store is None or getattr(store, "path", None) is None:
+            return Result(FAILED, "PREFLIGHT_STORAGE: no parameter file (autopilot --params FILE or --log DIR)")
+        if action == 1:
+            try:
+                store.save(store.path)
+            except OSError as exc:
+                return Result(FAILED, f"parameters not saved: {exc.strerror or exc}")
+            return Result(ACCEPTED)
+        try:
+            store.load(store.path)
+        except ParamFileError as exc:
+            return Result(FAILED, f"parameters not read (kept): {exc}")
         return Result(ACCEPTED)
 
     def _request_message(self, cmd: Cmd) -> Result:

@@ -100,7 +100,7 @@ class GcsEndpoint:
                 defaults[n] = float(self._setting(fname))
         self.schedule = tm.Schedule(defaults)
         self.ctx = tm.TelemetryContext(self.mav, self.home, self._capabilities(), 0x4D415253_00000000 | self.sysid)
-        self.commands = CommandHandler(nav, lambda: self.home, self, self._takeoff_alt)
+        self.commands = CommandHandler(nav, lambda: self.home, self, self._takeoff_alt, params)
         self.missions = MissionProtocol(nav, self.mav, self.link.send, self.announce, self._send_mission_current,
                                         wall_clock, mission_timeout_s, mission_retries,
                                         current_seq=lambda: int(self._vehicle_status().mission_seq))

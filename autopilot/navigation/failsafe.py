@@ -43,6 +43,11 @@ class FailsafeMonitor:
         self._ekf_bad_since: float | None = None
         self._fence_breached = False
 
+    @property
+    def fence_breached(self) -> bool:
+        """A geofence breach is in force (cleared once back inside by FENCE_HYSTERESIS)."""
+        return self._fence_breached
+
     def gcs_link(self, lost: bool) -> None:
         if bool(lost) != self._gcs_lost:
             self._gcs_lost = bool(lost)

@@ -25,13 +25,14 @@ from ..vehicle_api import MissionItem, MissionResult
 
 # MAV_CMD
 NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
+NAV_DELAY = 93          # MAVSDK sends one after a MissionItem with loiter_time_s
 DO_JUMP, DO_CHANGE_SPEED = 177, 178
 FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT = 5001, 5002, 5003, 5004
 RALLY_POINT = 5100
-NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF)
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF, NAV_DELAY)
 MISSION_COMMANDS = NAV_COMMANDS + (DO_JUMP, DO_CHANGE_SPEED)
 FENCE_COMMANDS = (FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT)
-COMMAND_NAMES = {16: "NAV_WAYPOINT", 19: "NAV_LOITER_TIME", 20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND",
+COMMAND_NAMES = {93: "NAV_DELAY", 16: "NAV_WAYPOINT", 19: "NAV_LOITER_TIME", 20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND",
                  22: "NAV_TAKEOFF", 177: "DO_JUMP", 178: "DO_CHANGE_SPEED", 5001: "FENCE_POLYGON_INCLUSION",
                  5002: "FENCE_POLYGON_EXCLUSION", 5003: "FENCE_CIRCLE_INCLUSION", 5004: "FENCE_CIRCLE_EXCLUSION",
                  5100: "RALLY_POINT"}
@@ -162,6 +163,11 @@ def validate_item(item: MissionItem, home: Home, params) -> MissionResult:
     if cmd == NAV_LAND:
         return _check_position(item, home, params, False) or MissionResult(ACCEPTED)
     if cmd == NAV_RETURN_TO_LAUNCH:
+        return MissionResult(ACCEPTED)
+    if cmd == NAV_DELAY:       # p1 seconds; p1 = -1 (wait for a time of day, p2-p4) has no clock to use here
+        if not (_fin(item.param1) and item.param1 >= 0):
+            return MissionResult(INVALID_PARAM1, f"{name}: delay {item.param1!r} s must be a number >= 0 "
+                                                 "(time-of-day delays are not supported)")
         return MissionResult(ACCEPTED)
     if cmd == DO_CHANGE_SPEED:
         s = item.param2

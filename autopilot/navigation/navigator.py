@@ -58,6 +58,7 @@ TOUCHDOWN_DESCENT = 0.05   # m: "not descending" over the detection window
 _SENSORS = 1 | 2 | 64 | 256     # gyro, accel, optical flow (camera), laser (rangefinder)
 _CONTROL = 1024 | 2048 | 4096 | 8192 | 16384 | 32768    # rate, attitude, yaw, z, xy control, motor outputs
 _AHRS, _BATTERY, _PREARM = 0x200000, 0x2000000, 0x10000000
+_GEOFENCE = 0x100000            # MAV_SYS_STATUS_GEOFENCE: present; enabled with FENCE_ENABLE; healthy unless breached
 _EKF_OK_FLAGS = 1 | 2 | 4 | 8 | 32 | 64      # attitude, vel h/v, pos horiz rel, pos vert abs/agl
 
 
@@ -196,6 +197,7 @@ class Navigator:
             self._have_est = True
             self.ground_z = self._est_p[2]
             self.ref_yaw = self._est_yaw
+            self.events.append(Event("home"))     # home is known: the endpoint publishes HOME_POSITION now
         core = self.core
         if not self.armed and core.armed:     # a shell that reset the core armed: the navigator owns arming
             core.disarm()
@@ -319,7 +321,10 @@ class Navigator:
         if k == "goto":
             return sp, self._goto_reached(task, t)
         if k == "hold":
-            return sp, t - task.t_start >= task.duration
+            done = t - task.t_start >= task.duration
+            if done and task.seq >= 0:
+                self._reached(task.seq)
+            return sp, done
         return sp, False
 
     def _goto_reached(self, task: _Task, t: float) -> bool:
@@ -442,6 +447,11 @@ class Navigator:
                 n, e, _ = M.item_position(it, self.home, here)
                 tasks.append(_Task("goto", (n, e, self.ref_p[2]), radius=P.wp_radius))
             return tasks + [_Task("land", seq=seq)]
+        if cmd == M.NAV_DELAY:        # hold where it is for p1 s (on the ground: nothing to wait for)
+            if not self.flying or it.param1 <= 0:
+                self._reached(seq)
+                return []
+            return [_Task("hold", duration=float(it.param1), seq=seq)]
         h = M.item_height(it, self.home)
         if cmd == M.NAV_TAKEOFF:
             tgt = (here[0], here[1], -h)
@@ -832,10 +842,12 @@ class Navigator:
             dist, bearing = 0.0, 0.0
         healthy = self._ekf_healthy
         bat = self.battery
-        present = _SENSORS | _CONTROL | _AHRS | _BATTERY | _PREARM
+        present = _SENSORS | _CONTROL | _AHRS | _BATTERY | _PREARM | _GEOFENCE
+        enabled = present if self.params.fence_enable else present & ~_GEOFENCE
         ok = self._prearm() is None
         health = (_SENSORS if healthy else 0) | _CONTROL | (_AHRS if healthy else 0) | (
-            _BATTERY if bat.remaining_pct() >= self.params.batt_low_pct else 0) | (_PREARM if ok else 0)
+            _BATTERY if bat.remaining_pct() >= self.params.batt_low_pct else 0) | (_PREARM if ok else 0) | (
+            0 if self.fs.fence_breached else _GEOFENCE)
         return VehicleStatus(
             t_us=int(round(self.t * 1e6)), armed=self.armed, mode=self.mode, landed_state=self.landed_state(),
             position_ned=e, velocity_ned=self._est_v, attitude_q=self._est_q, rates_frd=self._est_w,
@@ -844,9 +856,9 @@ class Navigator:
             battery_remaining_pct=bat.remaining_pct(), battery_voltage_v=bat.voltage_v,
             battery_current_a=bat.current_a, battery_consumed_wh=bat.consumed_wh,
             ekf_healthy=healthy, ekf_flags=self._ekf_flags, ekf_variances=self._ekf_var,
-            sensors_present=present, sensors_enabled=present, sensors_health=health,
+            sensors_present=present, sensors_enabled=enabled, sensors_health=health,
             prearm_ok=ok, failsafe=self.fs.active, speed_mps=self.speed,
-            extra={"battery_power_w": bat.power_w, "battery_consumed_mah": bat.consumed_mah,
+            extra={"home": self.home, "battery_power_w": bat.power_w, "battery_consumed_mah": bat.consumed_mah,
                    "camera_enabled": not self._camera_off})
 
     def drain_events(self) -> list[Event]:
