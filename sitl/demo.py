@@ -10,34 +10,57 @@ The two-process MAVLink SITL is a later issue; until it lands this is the end-to
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 from pathlib import Path
 
 from . import params as P
+from .cliargs import ArgumentParser, seed
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__)
+    ap = ArgumentParser(prog="python -m sitl.demo", description=__doc__)
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--vehicle", default="ingenuity")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--params", default=None, metavar="FILE",
+                    help="parameter file (what analysis params/fit --out write) for the plant")
+    ap.add_argument("--seed", type=seed, default=0)
     ap.add_argument("--scenario", default="complex-gust")
     args = ap.parse_args(argv)
+    from autopilot.hover_model import HoverModelError
+
+    from .analysis.trim import TrimError
+    from .plant import PlantError
+    from .scenarios.run import ScenarioError
+
+    try:
+        return _demo(args)
+    except (P.ParamError, HoverModelError, TrimError, PlantError, ScenarioError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _demo(args) -> int:
+    from autopilot.hover_model import HoverModel
+
+    from .scenarios import NAMES
+
+    if args.scenario not in NAMES:
+        raise P.ParamError(f"unknown scenario {args.scenario!r}: choose one of {', '.join(NAMES)}")
+    v, e = P.load(args.vehicle, params_file=args.params)
+    model = HoverModel.load(args.vehicle)   # checks the vehicle has a shipped controller model
+    sets = P.file_overrides(args.params, args.vehicle) if args.params else []
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     from autopilot.control.design.analysis import margins_report
-    from autopilot.hover_model import HoverModel
 
     from .analysis import openloop as ol
     from .analysis.linearize import linearize
     from .analysis.trim import trim_hover
     from .scenarios.run import run_scenario
 
-    v, e = P.load(args.vehicle)
     tr = trim_hover(v, e).summary(v)
     lm = linearize(v, e)
     lm.save(out / "hover_model.json")
@@ -50,7 +73,6 @@ def main(argv=None) -> int:
     res = ol.openloop(v, e)
     ol.plot(res, str(out / "openloop.png"))
     print(f"open-loop cyclic steps -> {out / 'openloop.png'}")
-    model = HoverModel.load(args.vehicle)
     summary = {"trim": tr, "margins": {}, "flights": {}}
     for c in ("baseline", "nonlinear"):
         rep = margins_report(model, c, plot_dir=out)
@@ -63,7 +85,7 @@ def main(argv=None) -> int:
     print(f"\nflying {args.scenario} (seed {args.seed}) ...")
     rows = []
     for c in ("nonlinear", "baseline"):
-        r = run_scenario(args.scenario, c, args.vehicle, args.seed, plot_dir=str(out))
+        r = run_scenario(args.scenario, c, args.vehicle, args.seed, sets, plot_dir=str(out))
         r.pop("_log")
         summary["flights"][c] = r
         rows.append((c, r))

@@ -218,6 +218,8 @@ def with_overrides(
         if spec is None:
             known = ", ".join(sorted([*vspec, *espec]))
             raise ParamError(f"unknown parameter {name!r} (known: {known})")
+        if isinstance(value, str) or not isinstance(value, (int, float)):
+            raise ParamError(f"parameter {name}: {value!r} is not a number")
         value = float(value)
         lo, hi = spec.metadata["min"], spec.metadata["max"]
         if not (math.isfinite(value) and lo <= value <= hi):
@@ -229,6 +231,13 @@ def with_overrides(
     if v2.collective_min >= v2.collective_max:
         raise ParamError(
             f"collective_min ({v2.collective_min:g} rad) must be below collective_max ({v2.collective_max:g} rad)"
+        )
+    if v2.flap_coupling_ab * v2.flap_coupling_ba >= 1.0:
+        # the flap equations tau a' = -a + A_b b, tau b' = B_a a - b have eigenvalues -1 +- sqrt(A_b B_a):
+        # with A_b B_a >= 1 the tip-path plane has no steady state (a divergent or neutral flap mode)
+        raise ParamError(
+            f"flap_coupling_ab * flap_coupling_ba = {v2.flap_coupling_ab * v2.flap_coupling_ba:g} must be below 1 "
+            "(otherwise the flapping mode diverges and there is no steady tip-path plane)"
         )
     return v2, e2
 
@@ -246,27 +255,65 @@ def parse_sets(items: list[str] | None) -> dict[str, float]:
 
 
 def load(
-    vehicle: str = "ingenuity", sets: list[str] | None = None, density: float | None = None
+    vehicle: str = "ingenuity", sets: list[str] | None = None, density: float | None = None,
+    params_file: str | Path | None = None,
 ) -> tuple[VehicleParams, EnvironmentParams]:
-    """Preset + ``--density`` + ``--set`` overrides, validated."""
-    v, e = preset(vehicle)
-    values = parse_sets(sets)
+    """Preset, then the parameter file ``params_file`` (what ``save`` / ``--out`` writes), then
+    ``--density`` and the ``--set`` overrides, all validated."""
+    values = file_values(params_file) if params_file is not None else {}
     if density is not None:
-        values.setdefault("air_density", float(density))
+        values["air_density"] = float(density)
+    values.update(parse_sets(sets))   # --set wins over --density and the file
+    v, e = preset(vehicle)
     return with_overrides(v, e, values)
 
 
 def save(path: str | Path, vehicle: VehicleParams, env: EnvironmentParams) -> None:
+    """Write every parameter value (SI, radians) as JSON: {"vehicle": {...}, "environment": {...}}."""
     data = {"vehicle": dataclasses.asdict(vehicle), "environment": dataclasses.asdict(env)}
     Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
+def file_values(path: str | Path) -> dict[str, float]:
+    """The NAME -> value pairs of a parameter file written by ``save`` (names and types checked here,
+    ranges by ``with_overrides``)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ParamError(f"cannot read parameter file {path}: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ParamError(f"parameter file {path} is not JSON text: {exc}") from None
+    if not isinstance(data, dict) or not set(data) <= {"vehicle", "environment"} or not data:
+        raise ParamError(f"parameter file {path}: expected an object with 'vehicle' and/or 'environment'")
+    vnames, enames = set(_specs(VehicleParams())), set(_specs(EnvironmentParams()))
+    values: dict[str, float] = {}
+    for part, names in (("vehicle", vnames), ("environment", enames)):
+        block = data.get(part, {})
+        if not isinstance(block, dict):
+            raise ParamError(f"parameter file {path}: '{part}' must be an object of NAME: value")
+        for name, value in block.items():
+            if name not in names:
+                raise ParamError(f"parameter file {path}: unknown {part} parameter {name!r}")
+            if isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, (int, float)):
+                raise ParamError(f"parameter file {path}: {name} = {value!r} is not a number")
+            values[name] = float(value)
+    return values
+
+
+def file_overrides(path: str | Path, vehicle: str = "ingenuity") -> list[str]:
+    """The parameters of a parameter file that differ from the ``vehicle`` preset, as ``NAME=VALUE``
+    strings (``--set`` form), so that a scenario's own environment defaults survive a full dump."""
+    v, e = preset(vehicle)
+    base = {**dataclasses.asdict(v), **dataclasses.asdict(e)}
+    return [f"{k}={x!r}" for k, x in file_values(path).items() if x != base[k]]
+
+
 def load_file(path: str | Path, vehicle: str = "ingenuity") -> tuple[VehicleParams, EnvironmentParams]:
     """Read a file written by ``save``; every value is range-checked like ``--set``."""
-    try:
-        data = json.loads(Path(path).read_text())
-        values = {**data.get("vehicle", {}), **data.get("environment", {})}
-    except (OSError, json.JSONDecodeError, AttributeError) as exc:
-        raise ParamError(f"cannot read parameter file {path}: {exc}") from None
     v, e = preset(vehicle)
-    return with_overrides(v, e, values)
+    try:
+        return with_overrides(v, e, file_values(path))
+    except ParamError as exc:
+        raise ParamError(f"{exc} (in {path})") from None

@@ -15,6 +15,7 @@ from ..cliargs import ArgumentParser
 from ..jsonsafe import json_safe
 from ..plant import PlantError
 from .linear_model import LinearModel, ModelFileError
+from .openloop import OpenLoopError
 from .trim import TrimError
 
 
@@ -32,6 +33,8 @@ def _emit(obj, as_json: bool) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default="ingenuity", help="ingenuity | demonstrator")
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="parameter file (what params/fit --out write); --density and --set apply on top")
     p.add_argument("--density", type=float, default=None, help="air density at home (kg/m^3)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a parameter (SI units, radians); repeatable")
@@ -54,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fit", help="fit uncertain parameters to an identified hover model file")
     p.add_argument("identified")
     _common(p)
-    p.add_argument("--params", default=None, help="comma-separated parameter names to fit (default: the set)")
+    p.add_argument("--fit", default=None, metavar="A,B,C",
+                   help="comma-separated parameter names to fit (default: the uncertain set)")
     p.add_argument("--out", help="write the fitted parameters (parameter file) here")
     p = sub.add_parser("openloop", help="open-loop responses to cyclic steps (thesis Fig. 3)")
     _common(p)
@@ -69,7 +73,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(args):
-    return P.load(args.vehicle, args.set, args.density)
+    return P.load(args.vehicle, args.set, args.density, args.params)
+
+
+def _models_comparable(a: LinearModel, b: LinearModel, pa: str, pb: str) -> None:
+    if a.G.shape != b.G.shape:
+        raise CliError(f"models differ in size: {pa} has {a.G.shape[0]} states x {a.G.shape[1]} inputs, "
+                       f"{pb} has {b.G.shape[0]} x {b.G.shape[1]}")
+    for what, x, y in (("states", a.states, b.states), ("inputs", a.inputs, b.inputs)):
+        if list(x) != list(y):
+            diff = [(i, p, q) for i, (p, q) in enumerate(zip(x, y, strict=True)) if p != q]
+            i, p, q = diff[0]
+            raise CliError(f"models differ in their {what}: {pa} has {p!r} where {pb} has {q!r} "
+                           f"(position {i}); the gap compares like with like")
 
 
 def run(args) -> None:
@@ -96,18 +112,24 @@ def run(args) -> None:
         a, b = LinearModel.load(args.a), LinearModel.load(args.b)
         from .gap import gap_metrics
 
-        if a.G.shape != b.G.shape:
-            raise CliError(f"models differ in size: {args.a} has {a.G.shape[0]} states x {a.G.shape[1]} inputs, "
-                           f"{args.b} has {b.G.shape[0]} x {b.G.shape[1]}")
-        g, nu = gap_metrics(a.ss(), b.ss())
+        _models_comparable(a, b, args.a, args.b)
+        try:
+            g, nu = gap_metrics(a.ss(), b.ss())
+        except ValueError as exc:   # e.g. no coprime factorisation of a badly scaled model
+            raise CliError(f"gap: {exc}") from None
         _emit({"gap": g, "nugap": nu}, args.json)
     elif args.cmd == "fit":
         from .fit import DEFAULT_FIT_PARAMS, fit
 
         v, e = _load(args)
         ident = LinearModel.load(args.identified)
-        names = [s.strip() for s in args.params.split(",")] if args.params else list(DEFAULT_FIT_PARAMS)
-        res = fit(ident, v, e, names)
+        names = [s.strip() for s in args.fit.split(",")] if args.fit else list(DEFAULT_FIT_PARAMS)
+        try:
+            res = fit(ident, v, e, names)
+        except (P.ParamError, ModelFileError):
+            raise
+        except ValueError as exc:   # numerical failure on a strange identified model
+            raise CliError(f"fit: {exc}") from None
         if args.out:
             P.save(args.out, res.vehicle, e)
         _emit(res.summary(), args.json)
@@ -115,6 +137,7 @@ def run(args) -> None:
         from . import openloop as ol
 
         v, e = _load(args)
+        ol.check_request(v, args.step_deg, args.duration)
         res = ol.openloop(v, e, step_deg=args.step_deg, duration=args.duration)
         if args.plot:
             ol.plot(res, args.plot)
@@ -132,7 +155,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         run(args)
-    except (P.ParamError, ModelFileError, TrimError, PlantError, CliError) as exc:
+    except (P.ParamError, ModelFileError, TrimError, PlantError, CliError, OpenLoopError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

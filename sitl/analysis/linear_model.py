@@ -102,9 +102,11 @@ class LinearModel:
     @classmethod
     def load(cls, path: str | Path) -> LinearModel:
         try:
-            text = Path(path).read_text()
+            text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise ModelFileError(f"cannot read model file {path}: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ModelFileError(f"model file {path} is not UTF-8 text (byte {exc.start}): not a model file") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:

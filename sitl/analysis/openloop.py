@@ -20,6 +20,24 @@ from .linearize import linearize
 from .trim import trim_hover
 
 CHANNELS = {"theta_lc": 1, "theta_ls": 2}
+T_STEP = 0.05                 # s: step time
+METRIC_WINDOW = (0.1, 0.3)    # s after the step: the window ``metrics`` averages over
+MAX_DURATION = 60.0           # s: longer runs only fill memory (the cyclic step diverges in seconds)
+
+
+class OpenLoopError(ValueError):
+    """A request the open-loop run cannot answer (duration too short to measure, step out of range)."""
+
+
+def check_request(vehicle: VehicleParams, step_deg: float, duration: float, t_step: float = T_STEP) -> None:
+    """Refuse steps and durations the run cannot measure (one-line reasons)."""
+    need = t_step + METRIC_WINDOW[1]
+    if not (math.isfinite(duration) and need <= duration <= MAX_DURATION):
+        raise OpenLoopError(f"duration {duration:g} s: must be between {need:g} s (step at {t_step:g} s plus the "
+                            f"{METRIC_WINDOW[1]:g} s the metrics average over) and {MAX_DURATION:g} s")
+    limit = math.degrees(vehicle.cyclic_max)
+    if not (math.isfinite(step_deg) and step_deg != 0.0 and abs(step_deg) <= limit):
+        raise OpenLoopError(f"step {step_deg:g} deg: must be non-zero and within the +-{limit:.1f} deg cyclic range")
 
 
 def _moments(plant: Plant, x, u) -> tuple[float, float]:
@@ -44,8 +62,9 @@ def _linear_response(lm: LinearModel, t: np.ndarray, uin: np.ndarray) -> dict:
 
 
 def openloop(vehicle: VehicleParams, env: EnvironmentParams, step_deg: float = 1.0, duration: float = 1.0,
-             t_step: float = 0.05, dt: float = 1e-3, every: int = 5) -> dict:
+             t_step: float = T_STEP, dt: float = 1e-3, every: int = 5) -> dict:
     """Responses of the nonlinear and linear models to cyclic steps; arrays sampled every ``every`` steps."""
+    check_request(vehicle, step_deg, duration, t_step)
     trim = trim_hover(vehicle, env)
     lin9 = linearize(vehicle, env, trim=trim)
     lin13 = linearize(vehicle, env, trim=trim, flapping=True)
@@ -82,7 +101,7 @@ def metrics(result: dict) -> dict:
     """Per channel: the mean on-axis moment after the step from each model, and their relative difference."""
     out = {}
     t = np.asarray(result["t"])
-    window = (t > result["t_step"] + 0.1) & (t < result["t_step"] + 0.3)
+    window = (t > result["t_step"] + METRIC_WINDOW[0]) & (t < result["t_step"] + METRIC_WINDOW[1])
     for name, ch in result["channels"].items():
         axis = "L" if name == "theta_lc" else "M"
         nl = float(np.mean(np.asarray(ch["nonlinear"][axis])[window]))

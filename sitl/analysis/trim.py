@@ -84,6 +84,8 @@ def steady_flapping(plant: Plant, x: np.ndarray, u, wind_ned, rho) -> np.ndarray
     for i, sgn in ((0, 1.0), (1, -1.0)):
         ab, ba = sgn * c.flap_coupling_ab, sgn * c.flap_coupling_ba
         J = np.array([[-1.0, ab], [ba, -1.0]]) / c.flap_time_constant
+        if abs(1.0 - ab * ba) < 1e-12:
+            raise TrimError(f"the flapping has no steady state: flap_coupling_ab * flap_coupling_ba = {ab * ba:g}")
         out[2 * i: 2 * i + 2] = -np.linalg.solve(J, xdot[13 + 2 * i: 15 + 2 * i])
     return out
 
@@ -112,6 +114,31 @@ def hover_collective_guess(v: VehicleParams, env: EnvironmentParams) -> float:
     ct = v.mass * env.gravity / (2 * rho * v.disk_area * v.tip_speed**2)
     lam = math.sqrt(ct / 2) * 1.15
     return 3 * (2 * ct / (v.solidity * v.lift_slope) + lam / 2) + v.zero_lift_angle
+
+
+BALANCES = ("body-x force", "body-y force", "vertical force", "roll moment", "pitch moment", "yaw moment")
+
+
+def _no_trim_reason(vehicle: VehicleParams, rho: float, weight: float, z, r) -> str:
+    """One line: which balance is left unmet and which actuator limit (if any) stops it."""
+    s0, a0, lc, ls = z[0], z[1], z[2], z[3]
+    lo, hi = vehicle.collective_min, vehicle.collective_max
+    tol = 1e-6
+    limits = []
+    for name, val in (("upper", s0 + a0), ("lower", s0 - a0)):
+        if val >= hi - tol:
+            limits.append(f"the {name} collective at its {math.degrees(hi):.1f} deg maximum")
+        elif val <= lo + tol:
+            limits.append(f"the {name} collective at its {math.degrees(lo):.1f} deg minimum")
+    for name, val in (("lateral", lc), ("longitudinal", ls)):
+        if abs(val) >= vehicle.cyclic_max - tol:
+            limits.append(f"the {name} cyclic at its +-{math.degrees(vehicle.cyclic_max):.1f} deg limit")
+    r = np.nan_to_num(np.asarray(r, dtype=float), nan=np.inf)
+    worst = int(np.argmax(np.abs(r)))
+    cause = ("; ".join(limits) if limits else
+             "no actuator at a limit: the solver found no balance for these parameters")
+    return (f"no hover trim at density {rho:.5g} kg/m^3 (weight {weight:.3g} N): the {BALANCES[worst]} balance "
+            f"is left at {abs(r[worst]):.3g} (residual {float(np.max(np.abs(r))):.3g}) with {cause}")
 
 
 def trim_hover(vehicle: VehicleParams, env: EnvironmentParams, altitude: float = TRIM_ALTITUDE,
@@ -147,22 +174,8 @@ def trim_hover(vehicle: VehicleParams, env: EnvironmentParams, altitude: float =
     s0, a0, lc, ls, roll, pitch = (float(v) for v in z)
     u = np.array([s0, lc, ls, a0])
     weight = vehicle.mass * env.gravity
-    c_up, c_low = s0 + a0, s0 - a0
-    lo, hi = vehicle.collective_min, vehicle.collective_max
-    if res > TRIM_TOL:
-        raise TrimError(f"no hover trim: the force balance cannot be met (residual {res:.3g} m/s^2) "
-                        f"at density {rho:.5g} kg/m^3; the rotors cannot lift {weight:.3g} N with the collective "
-                        f"limited to {math.degrees(vehicle.collective_max):.1f} deg")
-    for name, val in (("upper", c_up), ("lower", c_low)):
-        if not lo - 1e-12 <= val <= hi + 1e-12:
-            raise TrimError(
-                f"no hover trim inside the swashplate range: {name} collective {math.degrees(val):.2f} deg "
-                f"is outside [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg at density {rho:.5g} kg/m^3 "
-                f"(weight {weight:.3g} N)"
-            )
-    if max(abs(lc), abs(ls)) > vehicle.cyclic_max:
-        raise TrimError(f"no hover trim: cyclic {math.degrees(max(abs(lc), abs(ls))):.2f} deg exceeds the "
-                        f"+-{math.degrees(vehicle.cyclic_max):.1f} deg limit")
+    if not res <= TRIM_TOL:   # (NaN too)
+        raise TrimError(_no_trim_reason(vehicle, rho, weight, z, residual(z)))
     x = quasi_steady(plant, _state(roll, pitch, 0.0, altitude, vel_ned), u, wind, rho)
     xdot, aux = plant.derivatives(x, u, wind, rho)
     # body-z non-gravity force = -(thrusts, nearly along -z) + fuselage force: what is left is the download

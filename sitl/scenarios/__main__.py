@@ -1,5 +1,5 @@
 """``python -m sitl.scenarios list`` / ``run NAME --controller baseline|nonlinear [--vehicle V] [--seed N]
-[--set NAME=VALUE ...] [--plot DIR] [--feedback truth|ekf] [--shell inprocess|lockstep] --json``.
+[--params FILE] [--set NAME=VALUE ...] [--plot DIR] [--feedback truth|ekf] [--shell inprocess|lockstep] --json``.
 User errors: one line on stderr, exit status 2; a failed lockstep run: exit status 1."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from autopilot.hover_model import HoverModelError
 
 from .. import params as P
 from ..analysis.trim import TrimError
-from ..cliargs import ArgumentParser
+from ..cliargs import ArgumentParser, seed
 from ..jsonsafe import json_safe
 from ..launch import LaunchError
 from . import NAMES, build
@@ -27,7 +27,10 @@ def main(argv=None) -> int:
     r.add_argument("name")
     r.add_argument("--controller", default="nonlinear")
     r.add_argument("--vehicle", default="ingenuity")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=seed, default=0, help="run seed, 0 to 2^63-1 (default 0)")
+    r.add_argument("--params", default=None, metavar="FILE",
+                   help="parameter file (what analysis params/fit --out write): its values that differ from "
+                        "the preset apply like --set (before the --set options)")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     r.add_argument("--plot", default=None, metavar="DIR")
     r.add_argument("--gain", action="append", default=[], metavar="LOOP.FIELD=VALUE",
@@ -53,8 +56,9 @@ def main(argv=None) -> int:
                                   f"{', '.join(controller_names())}")
         from .run import ScenarioError, run_scenario
 
+        sets = (P.file_overrides(args.params, args.vehicle) if args.params else []) + list(args.set)
         try:
-            res = run_scenario(args.name, args.controller, args.vehicle, args.seed, args.set, args.plot,
+            res = run_scenario(args.name, args.controller, args.vehicle, args.seed, sets, args.plot,
                                gain_sets=args.gain, log_path=args.log, feedback=args.feedback,
                                shell=args.shell, tlog_dir=args.tlog)
         except ScenarioError as exc:

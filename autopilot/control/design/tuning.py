@@ -24,8 +24,12 @@ Crossover choices (rad/s) and why:
     collective authority is shared between them; 2.5-3 rad/s keeps the collectives well inside their range
     for 1 m / 10 deg steps;
   * horizontal position (baseline 1.2 with PM 45: a higher PM target on this 1/s^2-like channel puts the
-    PD zero so low that a slow real closed-loop pole makes 2 % settling take > 8 s; nonlinear velocity 1.6
+    PD zero so low that a slow real closed-loop pole makes 2 % settling take > 8 s; nonlinear velocity 1.7
     with position 0.6): a factor ~6 below the attitude loop it commands, the usual cascade separation.
+    The nonlinear velocity loop sits at 1.7 rather than 1.6 for the 8 s settling budget off nominal: at
+    1.6 the horizontal hover-steps settle in 6.99 s at nominal but 8.11 s at density 0.0145 with the
+    inertia x0.8 (a slow tail just outside the 2 % band); at 1.7 the nominal settles in 3.34 s and the
+    robustness sweep (``bench/robustness.py``) stays inside 8 s.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ NONLINEAR_SPEC = {
     "rate_yaw": (5.0, 75.0),
     "att_rp": 4.0,                    # attitude P (1/s): w_c of the attitude loop around the rate loop
     "att_yaw": 1.6,
-    "vel_horizontal": (1.6, 60.0),
+    "vel_horizontal": (1.7, 60.0),
     "pos_horizontal": 0.6,
     "vel_vertical": (2.0, 80.0),
     "pos_vertical": 0.7,
