@@ -115,8 +115,10 @@ def _is_number(v: Any) -> bool:
 
 def specs_of(obj: Any, component: str, prefix: str = "",
              fallback: Callable[[float], tuple[float, float]] | None = None,
-             _path: tuple[str, ...] = (), _owner: str = "") -> list[ParamSpec]:
-    """The parameters of a frozen dataclass instance ``obj`` (recursing into nested dataclasses)."""
+             _path: tuple[str, ...] = (), _owner: str = "", prefix_mav_names: bool = False) -> list[ParamSpec]:
+    """The parameters of a frozen dataclass instance ``obj`` (recursing into nested dataclasses).
+    ``prefix_mav_names``: a field's ``mav_name`` is served as ``PREFIX_`` + mav_name (the estimator's short
+    names), otherwise as it is (the navigator's ArduPilot names)."""
     if not dataclasses.is_dataclass(obj):
         raise ParamError(f"component {component!r}: {type(obj).__name__} is not a dataclass")
     out: list[ParamSpec] = []
@@ -126,11 +128,14 @@ def specs_of(obj: Any, component: str, prefix: str = "",
         path = _path + (f.name,)
         md = f.metadata
         if dataclasses.is_dataclass(value):
-            out.extend(specs_of(value, component, prefix, fallback, path, owner))
+            out.extend(specs_of(value, component, prefix, fallback, path, owner, prefix_mav_names))
             continue
         if not _is_number(value) or not math.isfinite(value):
             continue
-        name = md.get("mav_name") or (_derive(prefix, path) if prefix else "")
+        mav_name = md.get("mav_name")
+        if mav_name and prefix_mav_names and prefix:
+            mav_name = f"{prefix}_{mav_name}"
+        name = mav_name or (_derive(prefix, path) if prefix else "")
         if not name:
             log.info("parameter %s.%s has no mav_name and its component no prefix: not on MAVLink",
                      owner, ".".join(path))
@@ -161,11 +166,12 @@ class ParamStore:
 
     # ---- assembly ------------------------------------------------------------------------------------
     def add_component(self, key: str, obj: Any, prefix: str = "",
-                      fallback: Callable[[float], tuple[float, float]] | None = None) -> list[ParamSpec]:
+                      fallback: Callable[[float], tuple[float, float]] | None = None,
+                      prefix_mav_names: bool = False) -> list[ParamSpec]:
         """Add every parameter of the frozen dataclass ``obj`` under the component ``key``."""
         if key in self._components:
             raise ParamError(f"component {key!r} added twice")
-        specs = specs_of(obj, key, prefix, fallback)
+        specs = specs_of(obj, key, prefix, fallback, prefix_mav_names=prefix_mav_names)
         seen: set[str] = set()
         for s in specs:
             if len(s.name) > NAME_MAX:
@@ -409,7 +415,7 @@ def vehicle_param_store(gains: Any = None, controller: str = "nonlinear", vehicl
 
     * ``"gcs"``: :class:`autopilot.gcs.settings.GcsParams` (SYSID_THISMAV, GCS_TIMEOUT, SR_*_HZ ...);
     * ``"nav"``: ``autopilot.navigation.params.NavParams`` (fields carry ``mav_name``);
-    * ``"ekf"``: ``autopilot.estimation`` ``EkfParams`` (``mav_name`` too);
+    * ``"ekf"``: ``autopilot.estimation`` ``EkfParams`` (served as ``EKF_`` + its short ``mav_name``);
     * ``"gains"``: the controller's gains (``gains``, or the tuned defaults of ``controller``), prefixed
       ``NL`` (nonlinear) or ``BL`` (baseline), ranges from :func:`gain_range`;
     * ``extra``: more (key, dataclass instance, prefix) triples.
@@ -431,7 +437,7 @@ def vehicle_param_store(gains: Any = None, controller: str = "nonlinear", vehicl
                                                                                   "EkfParams")
         ekf = cls() if cls is not None else None
     if ekf is not None:
-        store.add_component("ekf", ekf, prefix="EKF")
+        store.add_component("ekf", ekf, prefix="EKF", prefix_mav_names=True)     # EKF_GYR_NOISE ...
     if gains is None:
         from .control.tuning_defaults import default_gains
         gains = default_gains(controller, vehicle)

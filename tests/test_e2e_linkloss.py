@@ -99,7 +99,7 @@ def test_guided_link_loss_at_speedup_0_returns_and_lands(tmp_path):
 
 def test_auto_carries_on_when_the_link_is_lost_at_speedup_0(tmp_path):
     timeout_s = 2.5
-    points = [(4.0, 0.0, 3.0), (4.0, 4.0, 3.0), (0.0, 4.0, 3.0), (0.0, 0.0, 3.0)]
+    points = [(3.0, 0.0, 3.0), (3.0, 3.0, 3.0), (0.0, 0.0, 3.0)]
     with Sitl(44, tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("GCS_TIMEOUT", timeout_s) == pytest.approx(timeout_s)

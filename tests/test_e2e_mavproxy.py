@@ -6,7 +6,7 @@ land), ``arm throttle``, ``mode AUTO``.
 
 MAVProxy forwards everything the vehicle sends to ``--out=udp:127.0.0.1:PORT+1``, where the test listens
 passively (no heartbeats, no commands: MAVProxy alone flies the vehicle) to record MISSION_ITEM_REACHED,
-LOCAL_POSITION_NED, landed state and the armed bit.  Pass rule: ``e2e_helpers.assert_mission_flown``
+LOCAL_POSITION_NED, landed state and the armed bit (and the STATUSTEXTs: a healthy MAVProxy must never be judged lost).  Pass rule: ``e2e_helpers.assert_mission_flown``
 (every waypoint within 0.5 m horizontally by the flight record's truth, touchdown within 0.5 m of the last
 waypoint) and disarmed on the ground.
 """
@@ -83,6 +83,8 @@ def test_mavproxy_on_stdin_flies_the_mission(tmp_path):
     log = "".join(output[-40:])
     assert printed("Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED"), log
     assert printed("AUTO"), log                      # MAVProxy shows the vehicle's mode (custom 3 for a COAXIAL)
+    # MAVProxy is a healthy GCS (1 Hz wall-clock heartbeats): the vehicle never judged the link lost
+    assert not [t for t in obs.texts() if "GCS link lost" in t], obs.texts()
     truth = Truth.load(sitl.tlog)
     report = assert_mission_flown(obs.seen.reached, targets, truth, "MAVProxy", final_tm)
     assert not obs.armed and obs.landed_state == mav.MAV_LANDED_STATE_ON_GROUND

@@ -217,3 +217,19 @@ def test_service_is_cheap_when_nothing_is_due(rig):
     print(f"idle service: {best * 1e6:.2f} us")
     assert best < 20e-6
     assert rig.nav.status_calls >= 1
+
+
+def test_heartbeat_at_least_once_a_wall_second_when_the_simulation_is_slow():
+    """HEARTBEAT is due every simulated second, and also whenever a wall second has passed without one: a
+    simulation running at 0.1x real time (an overloaded machine) still shows a live vehicle at 1 Hz."""
+    with Rig() as rig:
+        rig.step(10)
+        beats = []
+        for _ in range(500):                   # 1 s of simulation at 0.1x real time: 10 s of wall time
+            rig.clock.t += 0.02
+            beats += [rig.clock.t for m in rig.step() if m.get_type() == "HEARTBEAT"]
+        assert 9 <= len(beats) <= 12, beats
+        assert max(b - a for a, b in zip(beats, beats[1:], strict=False)) <= 1.0 + 0.02 + 1e-9
+        # at real time or faster, only the simulation-time schedule: 1 per simulated second
+        n = sum(m.get_type() == "HEARTBEAT" for m in rig.step(1500))       # 3 s of simulation, clock still
+        assert n == 3

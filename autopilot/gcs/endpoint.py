@@ -6,7 +6,9 @@ by the autopilot process every control step with the SIMULATION time, does what 
 
 1. receives and handles every waiting datagram (each parsed on its own): commands, mode changes, guided
    setpoints, the mission and parameter protocols, GCS heartbeats;
-2. sends the telemetry streams due at this simulation time (:mod:`autopilot.gcs.telemetry`);
+2. sends the telemetry streams due at this simulation time (:mod:`autopilot.gcs.telemetry`), and a HEARTBEAT
+   whenever a wall second has passed without one (a simulation slower than real time, e.g. an overloaded
+   machine at ``--speedup 0``, must not look like a lost vehicle to a ground station);
 3. publishes the navigator's events (STATUSTEXT, MISSION_CURRENT, MISSION_ITEM_REACHED, HOME_POSITION)
    every ``events_period_us`` of simulation time (10 ms);
 4. paces the parameter list and runs the mission protocol's network timeouts.
@@ -68,6 +70,7 @@ log = logging.getLogger(__name__)
 
 M = mavlink
 RETRY_WINDOW_S = 3.0
+HEARTBEAT_WALL_S = 1.0          # never longer than this of wall time between two HEARTBEATs (a slow simulation)
 REFUSAL_REPEAT_S = 1.0          # the same refusal of a streamed setpoint is announced at most once a second
 STATUSTEXT_LEN = 50
 _PARAM_MSGS = frozenset(("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"))
@@ -110,6 +113,7 @@ class GcsEndpoint:
 
         self._recent: dict[tuple, tuple[float, Result]] = {}
         self._refusals: dict[str, float] = {}
+        self._hb_wall = -math.inf                  # wall time of the last HEARTBEAT sent
         self._gcs_seen: float | None = None
         self._link_lost: bool | None = None        # None: never up
         self.ignored = 0                           # messages not for us / not handled
@@ -168,6 +172,9 @@ class GcsEndpoint:
             self._dispatch(msg)
         if t_us >= self.schedule.next_due:
             self._streams(t_us)
+        if self.wall_clock() - self._hb_wall >= HEARTBEAT_WALL_S:
+            self._send_now("HEARTBEAT")         # slower than real time: ground stations still get 1 Hz
+            self._hb_wall = self.wall_clock()
         if t_us >= self._next_events:
             self._next_events = t_us + self.events_period_us
             self._events()
@@ -193,6 +200,8 @@ class GcsEndpoint:
         st = self._vehicle_status()
         for name in due:
             self.link.send(tm.BUILDERS[name](self.ctx, st, t_us))
+        if "HEARTBEAT" in due:
+            self._hb_wall = self.wall_clock()
         self.link.expire_peers()
 
     def _send_now(self, name: str) -> None:
