@@ -92,7 +92,11 @@ def test_the_design_model_sets_the_rate_gain():
     """Tuned on the 9-state model the rate PI would be ~1.6x too weak for the plant (issue 6, item 3)."""
     m, d = HoverModel.load(), HoverModel.load(flapping=True)
     on9, on13 = T.tune_nonlinear(m), T.tune_nonlinear(m, design=d)
-    assert on13 == nonlinear_gains()
+    # the shipped gains cross at 12 rad/s on the 13-state (plant-matching) channel; on the 9-state
+    # channel the same loop is ~1.6x too strong at 12 rad/s (|G| 0.081 vs 0.0505)
+    act, shipped = T.actuator_tf(m), nonlinear_gains().rate_rp
+    assert abs(_loop_at(act * T.rate_channel(m, d, "p"), shipped, 12.0)) == pytest.approx(1.0, abs=1e-6)
+    assert 1.45 < abs(_loop_at(act * T.rate_channel(m, m, "p"), shipped, 12.0)) < 1.75
     ratio = on13.rate_rp.kp / on9.rate_rp.kp
     assert 1.45 < ratio < 1.75, ratio
     assert on13.rate_yaw.kp == pytest.approx(on9.rate_yaw.kp, rel=1e-3)  # yaw has no flapping in it

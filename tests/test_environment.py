@@ -258,12 +258,28 @@ def test_hover_in_still_air_sees_turbulence_and_vertical_is_weaker():
 
 
 def test_wind_field_composes_components():
-    env = dataclasses.replace(ENV, wind_north=2.0, gust_speed=10.0, gust_rise_time=0.5,
-                              turbulence_intensity=0.8)
+    """The total is the steady wind, plus the gust profile the parameters describe, plus the Dryden field
+    the parameters describe (checked against quantities built here from the parameters, not against the
+    field's own parts)."""
+    env = dataclasses.replace(ENV, wind_north=2.0, wind_east=-1.0, gust_speed=10.0, gust_direction=math.pi / 2,
+                              gust_start=42.0, gust_duration=3.0, gust_rise_time=0.5, turbulence_intensity=0.8)
+    pos = np.array([1.0, -2.0, -3.0])
+    calm = WindField.from_params(dataclasses.replace(env, turbulence_intensity=0.0), seed=4)
+    # steady + gust: before, half way up the 1-cosine rise, on the plateau, half way down, after
+    expected = {41.9: [2.0, -1.0, 0.0], 42.25: [2.0, 4.0, 0.0], 43.5: [2.0, 9.0, 0.0], 44.75: [2.0, 4.0, 0.0],
+                45.0: [2.0, -1.0, 0.0]}
+    for t, v in expected.items():
+        np.testing.assert_allclose(calm.velocity(t, pos), v, atol=1e-12)
+    np.testing.assert_allclose(calm.velocity_batch(list(expected), pos), list(expected.values()), atol=1e-12)
+    # the turbulence: sigma_h = intensity, the MIL-HDBK low-altitude ratios at 3 m, convected along the
+    # steady wind at its speed (above the 2 m/s floor), same seed
+    sig_ratio, len_ratio = low_altitude_ratios(3.0)
+    ref = DrydenTurbulence(0.8, 0.8 * sig_ratio, env.turbulence_length, env.turbulence_length * len_ratio,
+                           seed=4, mean_speed=math.hypot(2.0, -1.0), direction=math.atan2(-1.0, 2.0))
     wf = WindField.from_params(env, seed=4)
     t = np.linspace(30.0, 50.0, 2001)
-    pos = np.array([1.0, -2.0, -3.0])
     total = wf.velocity_batch(t, pos)
-    parts = (wf.steady.velocity_batch(t) + wf.gust.velocity_batch(t) + wf.turbulence.velocity_batch(t, pos))
-    np.testing.assert_allclose(total, parts, atol=1e-12)
+    np.testing.assert_allclose(total - calm.velocity_batch(t, pos), ref.velocity_batch(t, pos), atol=1e-12)
     np.testing.assert_allclose(np.array([wf.velocity(ti, pos) for ti in t]), total, atol=1e-12)
+    # and the turbulence is really there (not a zero field)
+    assert np.std(total[:, 0]) > 0.1

@@ -344,3 +344,48 @@ def test_own_mu_bound_matches_slicot_where_ab13md_returns():
         ours = _alpha_curve(L, w, 0.0)
         ref = np.asarray(ct.disk_margins(L, w, skew=0.0, returnall=True)[0], dtype=float)
         assert np.allclose(ours, ref, rtol=2e-3), (ours, ref)
+
+
+# ----------------------------------------------------------------------------- analysis.gain_margins
+
+
+def _closed_loop_is_stable(L) -> bool:
+    return bool(np.all(np.real(ct.poles(ct.feedback(L, 1))) < 0))
+
+
+def test_gain_margins_upward_from_a_third_order_loop():
+    """k / (s (s + 1) (s + 2)): one -180 deg crossing at sqrt(2) rad/s with |L| = k / 6, so the loop
+    tolerates a gain rise by 6 / k and any gain drop (no crossing with |L| > 1)."""
+    from autopilot.control.design.analysis import OMEGA, gain_margins
+
+    for k in (1.0, 4.0):
+        up, down = gain_margins(third_order(k), OMEGA)
+        assert up == pytest.approx(20 * math.log10(6.0 / k), abs=0.01)
+        assert down == math.inf
+        assert _closed_loop_is_stable(third_order(k * 10 ** (0.99 * up / 20)))
+        assert not _closed_loop_is_stable(third_order(k * 10 ** (1.01 * up / 20)))
+    assert gain_margins(ct.tf([1.0], [1.0, 1.0]), OMEGA) == (math.inf, math.inf)   # phase never reaches -180
+
+
+def test_gain_margins_of_a_conditionally_stable_loop():
+    """L = k (s + 1)^2 / (s^3 (s/20 + 1)^2): the phase -270 + 2 atan w - 2 atan(w/20) crosses -180 deg at
+    w^2 - 19 w + 20 = 0 (w = 1.118 and 17.88 rad/s).  At the lower crossing |L| > 1 (a gain *drop* makes
+    the loop unstable), at the upper |L| < 1 (a gain rise does): both margins, from their closed forms,
+    and the closed loop goes unstable just beyond each."""
+    from autopilot.control.design.analysis import OMEGA, gain_margins
+
+    k = 4.0
+
+    def L(kk):
+        return ct.tf([kk, 2 * kk, kk], np.polymul([1.0, 0.0, 0.0, 0.0], np.polymul([1 / 20, 1.0], [1 / 20, 1.0])))
+
+    def mag(w):
+        return k * (1 + w * w) / (w**3 * (1 + w * w / 400.0))
+
+    w_lo, w_hi = (19 - math.sqrt(19**2 - 80)) / 2, (19 + math.sqrt(19**2 - 80)) / 2
+    up, down = gain_margins(L(k), OMEGA)
+    assert up == pytest.approx(-20 * math.log10(mag(w_hi)), abs=0.02)
+    assert down == pytest.approx(20 * math.log10(mag(w_lo)), abs=0.02)
+    assert _closed_loop_is_stable(L(k))
+    for factor_db, stable in ((0.98 * up, True), (1.02 * up, False), (-0.98 * down, True), (-1.02 * down, False)):
+        assert _closed_loop_is_stable(L(k * 10 ** (factor_db / 20))) is stable, factor_db

@@ -96,6 +96,20 @@ def _project(lm: LinearModel, rows: list[int]) -> tuple:
     return A, B, C, np.zeros((len(rows), B.shape[1]))
 
 
+def search_bounds(x0, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """The fitter's box: a factor 4 either way of each nominal value x0 (so a parameter keeps its sign:
+    [x0/4, 4 x0] for x0 > 0, [4 x0, x0/4] for x0 < 0; [-0.75, 3] about a zero nominal), inside the
+    parameter's own range [lo, hi] and always containing x0."""
+    x0, lo, hi = (np.asarray(a, dtype=float) for a in (x0, lo, hi))
+    scale = np.where(np.abs(x0) > 1e-9, np.abs(x0), 1.0)
+    neg = x0 < -1e-9
+    down = np.where(neg, 3.0, 0.75) * scale      # x0 - down: x0/4 for x0 > 0, 4 x0 for x0 < 0
+    up = np.where(neg, 0.75, 3.0) * scale        # x0 + up: 4 x0 for x0 > 0, x0/4 for x0 < 0
+    b_lo = np.minimum(np.maximum(lo, x0 - down), x0)
+    b_hi = np.maximum(np.minimum(hi, x0 + up), x0)
+    return b_lo, b_hi
+
+
 def fit(ident: LinearModel, vehicle: VehicleParams, env: EnvironmentParams,
         names=DEFAULT_FIT_PARAMS, max_nfev: int = 60) -> FitResult:
     from .gap import gap_metrics
@@ -108,13 +122,8 @@ def fit(ident: LinearModel, vehicle: VehicleParams, env: EnvironmentParams,
     flapping = len(ident.states) > 9
     x0 = np.array([getattr(vehicle, n) for n in names], dtype=float)
     scale = np.where(np.abs(x0) > 1e-9, np.abs(x0), 1.0)
-    lo = np.array([fields[n].metadata["min"] for n in names])
-    hi = np.array([fields[n].metadata["max"] for n in names])
-    # keep the search in a physically meaningful neighbourhood: a factor 4 either way of the nominal
-    lo = np.maximum(lo, x0 - 0.75 * scale * np.sign(scale))
-    hi = np.minimum(hi, x0 + 3.0 * scale)
-    lo = np.minimum(lo, x0)
-    hi = np.maximum(hi, x0)
+    lo, hi = search_bounds(x0, np.array([fields[n].metadata["min"] for n in names]),
+                           np.array([fields[n].metadata["max"] for n in names]))
 
     Pid_c = _freq_response(ident.A, ident.B, FREQS)  # the identified model's outputs are its states
     ours0 = linearize(vehicle, env, flapping=flapping)

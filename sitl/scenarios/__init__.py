@@ -5,7 +5,8 @@ References are NED positions (m) of the centre of mass plus yaw (rad).  ``hover-
 ``complex-gust`` uses a smooth reference: minimum-jerk segments (position, velocity and acceleration
 continuous, zero at each waypoint) between holds, peak speed <= 3.2 m/s, so that tracking error is
 meaningful.  Its gust is the thesis's: 10 m/s horizontal (toward north, the x axis), 3 s, at t = 42 s,
-during the return leg.
+during the return leg.  ``flight6`` replays Ingenuity's sixth flight (scaled) with its camera timestamp
+fault: fly it with ``--feedback ekf`` (the fault lives in the camera pipeline).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from autopilot.guidance.trajectory import AXES, Move, Segment, Trajectory
 
-__all__ = ["AXES", "Move", "NAMES", "Scenario", "Segment", "Trajectory", "build"]
+__all__ = ["AXES", "FLIGHT6_FAULT_AT_S", "Move", "NAMES", "Scenario", "Segment", "Trajectory", "build"]
 
 
 @dataclass
@@ -30,7 +31,6 @@ class Scenario:
     trajectory: Trajectory
     env_defaults: dict = field(default_factory=dict)  # applied unless --set overrides them
     land_at: float | None = None    # reference reaches the ground here (then idle once down)
-    gust: bool = False
 
 
 def _steps(start, steps) -> Trajectory:
@@ -82,8 +82,34 @@ def build(name: str, rest_d: float) -> Scenario:
                         "10 m/s gust toward north for 3 s at t = 42 s", 66.0, "ground", 0.0, traj,
                         env_defaults={"gust_speed": 10.0, "gust_direction": 0.0, "gust_start": 42.0,
                                       "gust_duration": 3.0},
-                        land_at=62.0, gust=True)
+                        land_at=62.0)
+    if name == "flight6":
+        # Ingenuity's sixth flight (../shared/reference/ingenuity-data.md, in-flight anomalies), scaled to fit:
+        # plan 10 m up, 150 m south-west at 4 m/s, 15 m south, 50 m north-east, land; here 10 m up, 40 m
+        # south-west (peak 3.75 m/s), 10 m south, 20 m north-east, land.  Flight 6 lost a frame about 54 s
+        # in (during the long leg, ~40 % of the flight); here at 20 s, mid-leg at speed.  From then on every
+        # frame carries the previous frame's stamp (the sensors' cam_timestamp_fault_at_s).
+        g = rest_d
+        h6 = 10.0
+        sw = 40.0 / math.sqrt(2.0)
+        start = [0.0, 0.0, g, 0.0]
+        ne = 20.0 / math.sqrt(2.0)
+        end = [-sw - 10.0 + ne, -sw + ne]
+        # leg durations keep the peak acceleration near 0.6 m/s^2 (about 9 deg of tilt on Mars), so that an
+        # oscillation stands out against the manoeuvres
+        traj = _path(start, [
+            (2.0, 9.0, [0.0, 0.0, -h6, 0.0]),                     # climb to 10 m
+            (10.0, 30.0, [-sw, -sw, -h6, 0.0]),                   # 40 m south-west
+            (32.0, 42.0, [-sw - 10.0, -sw, -h6, 0.0]),            # 10 m south
+            (44.0, 58.0, [end[0], end[1], -h6, 0.0]),             # 20 m north-east
+            (60.0, 70.0, [end[0], end[1], g, 0.0]),               # land
+        ])
+        return Scenario(name, "Flight 6 scaled: 10 m up, 40 m south-west, 10 m south, 20 m north-east, land; "
+                        "a camera frame lost at t = 20 s and every later frame stamped one frame late", 74.0,
+                        "ground", 0.0, traj, env_defaults={"cam_timestamp_fault_at_s": FLIGHT6_FAULT_AT_S},
+                        land_at=70.0)
     raise KeyError(name)
 
 
-NAMES = ("hover-steps", "large-steps", "complex-gust")
+FLIGHT6_FAULT_AT_S = 20.0   # s: the lost frame of the flight6 scenario
+NAMES = ("hover-steps", "large-steps", "complex-gust", "flight6")

@@ -357,7 +357,9 @@ def _loop_at_a_time(L, i: int):
 
 def multiloop_disk_margins(L, omega=None, skew: float = 0.0) -> dict:
     """Multiloop disk margin of a square MIMO loop (all channels perturbed simultaneously
-    and independently), via control.disk_margins (SLICOT ab13md mu upper bound).
+    and independently), from our own D-scaled upper bound of mu (``mu_upper_bound``: the bound SLICOT's
+    ab13md computes, which slycot 0.7.1 does not return for some of our 4x4 loops; ``control.disk_margins``
+    is used only for SISO loops).
 
     Pass L = K*P for margins at the plant input (P*K for the output). Returns
     ``disk_margin`` (alpha), ``disk_margin_rad_s``, ``disk_gain_margin_db``,
