@@ -18,12 +18,14 @@ Timing, as on a real flight computer: the command computed from period k's sampl
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
+from numba import njit
 
 from .control.base import Command, Controller, Setpoint, VehicleState
 from .hover_model import HoverModel
@@ -50,18 +52,68 @@ class Guidance(Protocol):
     def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput: ...
 
 
+@njit(cache=True)
+def _segment_kernel(row, end_only, p, pv, pa, T, T2, seg_start, seg_end, pos, vel, acc):
+    """The vector part of ``guidance.trajectory.Trajectory.__call__`` for its active segment (``row``; -1:
+    none yet, the start is ``seg_end[-1]``), elementwise as numpy does it; the scalar polynomials come
+    from Python (``TrajectoryGuidance.setpoint``), so the values are the same bit for bit."""
+    for j in range(4):
+        if end_only:
+            pos[j] = seg_end[row, j]
+            vel[j] = 0.0
+            acc[j] = 0.0
+        else:
+            d = seg_end[row, j] - seg_start[row, j]
+            pos[j] = seg_start[row, j] + d * p
+            vel[j] = d * pv / T
+            acc[j] = d * pa / T2
+
+
 class TrajectoryGuidance:
     """A fixed reference trajectory (a scenario's); the last ``landing_window`` s before ``land_at`` (the
-    time the reference reaches the ground) are a touchdown."""
+    time the reference reaches the ground) are a touchdown.  A ``guidance.trajectory.Trajectory`` of
+    step and minimum-jerk segments is evaluated by a compiled kernel (the same values); any other callable
+    ``trajectory(t) -> Setpoint`` is called as it is."""
 
     def __init__(self, trajectory, land_at: float | None = None, landing_window: float = 1.0):
         self.trajectory = trajectory
         self.land_at = land_at
         self.landing_window = landing_window
+        self._land_from = math.inf if land_at is None else land_at - landing_window
+        self._tables = None
+        segs = getattr(trajectory, "segments", None)
+        start = getattr(trajectory, "start", None)
+        if (type(trajectory).__name__ == "Trajectory" and segs is not None and start is not None
+                and all(sg.kind in ("step", "minjerk") for sg in segs)
+                and all(segs[i].t0 <= segs[i + 1].t0 for i in range(len(segs) - 1))):
+            n = len(segs)
+            # the value at t is the last segment started by t (each one overwrites the earlier ones)
+            self._t0 = [float(sg.t0) for sg in segs]
+            self._t1 = [float(sg.t1) for sg in segs]
+            self._step = [sg.kind == "step" for sg in segs]
+            # row -1 (no segment started yet): "end" = the start
+            self._tables = (np.array([sg.start for sg in segs] + [start], dtype=float).reshape(n + 1, 4),
+                            np.array([sg.end for sg in segs] + [start], dtype=float).reshape(n + 1, 4))
+
+    def setpoint(self, t: float) -> Setpoint:
+        tab = self._tables
+        if tab is None:
+            return self.trajectory(t)
+        i = bisect.bisect_right(self._t0, t) - 1
+        pos, vel, acc = np.empty(4), np.empty(4), np.empty(4)
+        if i < 0 or self._step[i] or t >= self._t1[i]:
+            _segment_kernel(i, True, 0.0, 0.0, 0.0, 1.0, 1.0, tab[0], tab[1], pos, vel, acc)
+        else:        # Trajectory.__call__'s scalar arithmetic, verbatim
+            t0 = self._t0[i]
+            T = self._t1[i] - t0
+            tau = (t - t0) / T
+            _segment_kernel(i, False, 10 * tau**3 - 15 * tau**4 + 6 * tau**5,
+                            30 * tau**2 - 60 * tau**3 + 30 * tau**4, 60 * tau - 180 * tau**2 + 120 * tau**3,
+                            T, T**2, tab[0], tab[1], pos, vel, acc)
+        return Setpoint(position=pos[:3], yaw=float(pos[3]), velocity=vel[:3], acceleration=acc[:3])
 
     def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput:
-        landing = self.land_at is not None and t >= self.land_at - self.landing_window
-        return GuidanceOutput(self.trajectory(t), landing)
+        return GuidanceOutput(self.setpoint(t), t >= self._land_from)
 
 
 @dataclass(frozen=True)

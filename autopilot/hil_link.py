@@ -76,6 +76,7 @@ class HilLink:
         self._pending: list = []
         self._truth: TruthSample | None = None
         self._frames: list = []
+        self._timeout = link_timeout_s
 
     @property
     def stats(self) -> dict:
@@ -99,7 +100,10 @@ class HilLink:
                                     f"within {self.connect_timeout_s:g} s ({last})") from None
                 time.sleep(0.05)
         _configure(s)
-        s.settimeout(self.link_timeout_s)
+        # the first tick may take the simulator's start-up (its kernels, a loaded machine): it gets the
+        # connect timeout; every later one the link timeout
+        self._timeout = max(self.connect_timeout_s, self.link_timeout_s)
+        s.settimeout(self._timeout)
         self.sock = s
         self.writer.buf.clear()
         M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_ACTIVE)
@@ -124,6 +128,8 @@ class HilLink:
     def _send(self, data: bytes) -> None:
         try:
             self.sock.sendall(data)
+        except (BrokenPipeError, ConnectionResetError) as exc:
+            raise LinkLost(f"simulator closed the link without ending the run ({exc.strerror})") from None
         except OSError as exc:
             raise LinkLost(f"simulator link lost while sending ({exc})") from None
 
@@ -136,13 +142,18 @@ class HilLink:
                 fr = frames.pop(0)
                 tick = self._handle(fr)
                 if tick is not None:
+                    if self._timeout != self.link_timeout_s:
+                        self._timeout = self.link_timeout_s
+                        self.sock.settimeout(self._timeout)
                     return tick
             if self.peer_ended:
                 raise LinkLost("the simulator ended the run")
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
-                raise LinkLost(f"simulator silent for {self.link_timeout_s:g} s (link lost)") from None
+                raise LinkLost(f"simulator silent for {self._timeout:g} s (link lost)") from None
+            except ConnectionResetError:
+                raise LinkLost("simulator closed the link without ending the run (connection reset)") from None
             except OSError as exc:
                 raise LinkLost(f"simulator link lost ({exc})") from None
             if not data:

@@ -7,13 +7,16 @@
 It listens on TCP 127.0.0.1:(4560 + instance) and accepts one autopilot (``python -m autopilot``), then per
 control tick k (``autopilot.mavlink_hil`` documents the messages):
 
-    send tick k (sensors arriving at t_k, truth at x_k, HIL_SENSOR last)
-    step the physics x_k -> x_{k+1} with the command from tick k-1     <- meanwhile the autopilot computes
-    wait for HIL_ACTUATOR_CONTROLS answering tick k                       the command from tick k's sensors
-    that command acts from t_{k+1}
+    (the plant is at x_{k+1}: stepped from x_k with the command from tick k-1)
+    sample and send tick k+1 (sensors arriving at t_{k+1}, truth at x_{k+1}, HIL_SENSOR last)
+    wait for HIL_ACTUATOR_CONTROLS answering tick k        <- the autopilot computes it from tick k's samples
+    that command acts from t_{k+1}: step the physics x_{k+1} -> x_{k+2} with it
 
-so the allowed one period of computation delay overlaps the two processes, and the flight is the in-process
-runner's bit for bit.  ``--speedup X`` paces tick k to wall time t_k / X (0: as fast as possible); the pacer is
+Tick k+1's samples depend only on the commands up to k-1, so they can go out before command k is awaited
+(pipelined): the autopilot finds them waiting when it has answered tick k, and the sampling, packing and
+sending here overlap its computation.  The plant never steps past t_{k+1} before command k has arrived, so
+the allowed one period of computation delay is exactly the in-process runner's, and the flight is the same
+bit for bit.  ``--speedup X`` paces tick k to wall time t_k / X (0: as fast as possible); the pacer is
 the only wall-clock use, apart from the link timeout (``--link-timeout``, wall seconds without an answer:
 then the run stops with "autopilot link lost", exit status 1).  A HEARTBEAT with MAV_STATE_POWEROFF from the
 autopilot ends the run normally (exit 0); so does the end of ``--duration``, announced to the autopilot the
@@ -93,6 +96,7 @@ class SimLink:
         self.sock: socket.socket | None = None
         self._frames: list = []
         self._setpoint = None
+        self._timeout = link_timeout_s
         self.peer_heartbeat = False
         self.tlog: bytearray | None = None
 
@@ -108,7 +112,10 @@ class SimLink:
             raise SitlError(f"no autopilot connected to tcp:127.0.0.1:{self.port} within "
                             f"{self.accept_timeout_s:g} s") from None
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        s.settimeout(self.link_timeout_s)
+        # the first answer may take the autopilot's start-up (loading its compiled kernels, a loaded machine):
+        # it gets the accept timeout; every later one the link timeout
+        self._timeout = max(self.accept_timeout_s, self.link_timeout_s)
+        s.settimeout(self._timeout)
         self.sock = s
 
     def enable_tlog(self) -> bytearray:
@@ -162,6 +169,8 @@ class SimLink:
     def _send(self, data: bytes) -> None:
         try:
             self.sock.sendall(data)
+        except (BrokenPipeError, ConnectionResetError) as exc:
+            raise PeerLost(f"autopilot closed the link without ending the run ({exc.strerror})") from None
         except OSError as exc:
             raise PeerLost(f"autopilot link lost while sending ({exc})") from None
 
@@ -182,6 +191,9 @@ class SimLink:
                         if tc > t_us:
                             self.counts["future_commands"] += 1
                             continue
+                        if self._timeout != self.link_timeout_s:
+                            self._timeout = self.link_timeout_s
+                            self.sock.settimeout(self._timeout)
                         return controls, bool(mode & M.MODE_ARMED), sp
                     if mid == M.POSITION_TARGET_LOCAL_NED.msgid:
                         ms, sp = M.decode_position_target(fr.payload)
@@ -201,8 +213,11 @@ class SimLink:
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
-                raise PeerLost(f"autopilot silent for {self.link_timeout_s:g} s at t = {t_us * 1e-6:.3f} s "
+                raise PeerLost(f"autopilot silent for {self._timeout:g} s at t = {t_us * 1e-6:.3f} s "
                                "(link lost)") from None
+            except ConnectionResetError:
+                raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run "
+                               "(connection reset)") from None
             except OSError as exc:
                 raise PeerLost(f"autopilot link lost ({exc})") from None
             if not data:
@@ -328,6 +343,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     tlog = None
     status, why = 0, ""
     wall0 = time.perf_counter()
+    recorded = -1                            # the last tick whose command arrived
     try:
         print(f"sitl: instance {cfg.instance}: waiting for the autopilot on tcp:127.0.0.1:{port}", file=out,
               flush=True)
@@ -341,26 +357,41 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         speedup = cfg.speedup
         wall0 = time.perf_counter()
         ticks_per_s = 1_000_000 // CONTROL_PERIOD_US
+        # pipelined lockstep: tick k+1's sensors depend on x_{k+1}, i.e. on the commands up to k-1 only, so they
+        # go out before command k is awaited; the autopilot finds them waiting when it has answered tick k, and
+        # the plant step, the sensors and the packing here overlap its computation.  The plant never steps
+        # past t_{k+1} before command k has arrived.
+        t_us, samples, truth = side.observe()
+        if tlog is not None:
+            link.set_stamp(epoch_us)
+        link.send_tick(0, samples, truth)
+        side.advance()
+        k = 0
         while True:
-            t_us, samples, truth = side.observe()
-            k = side.k
-            if speedup > 0:
-                lag = wall0 + t_us * 1e-6 / speedup - time.perf_counter()
-                if lag > 0:
-                    time.sleep(lag)
+            if not side.last_tick and not side.plant_failed:
+                t_next, samples, truth = side.observe()
+                if speedup > 0:
+                    lag = wall0 + t_next * 1e-6 / speedup - time.perf_counter()
+                    if lag > 0:
+                        time.sleep(lag)
+                if tlog is not None:
+                    link.set_stamp(epoch_us + t_next)
+                link.send_tick(k + 1, samples, truth)
+            t_us = k * CONTROL_PERIOD_US
             if tlog is not None:
-                link.set_stamp(epoch_us + t_us)
-            link.send_tick(k, samples, truth)
-            side.advance()
+                link.set_stamp(epoch_us + t_us)      # the answer to tick k is stamped t_k
             controls, armed, sp = link.recv_command(t_us)
             side.command(controls, armed)
-            more = side.record(sp)
-            if tlog is not None and (k % ticks_per_s == 0 or (k & 63) == 0):
+            more = side.record(sp, tick=k)
+            recorded = k
+            if tlog is not None and ((k & 63) == 0 or k % ticks_per_s == 0):
                 tlog.maybe_flush(force=k % ticks_per_s == 0)
             if not more:
                 why = "end of the run" if side.stable else f"flight ended: {side.reason}"
                 link.send_end()
                 break
+            side.advance()
+            k += 1
     except PeerEnded:
         why = "the autopilot ended the run"
     except PeerLost as exc:
@@ -372,6 +403,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         link.close()
         if tlog is not None:
             tlog.close()
+        side.forget_after(recorded)        # ticks observed but never answered are not part of the flight
     wall = time.perf_counter() - wall0
     sim = max(side.k, 0) * CONTROL_PERIOD_US * 1e-6
     summary = {"sim_time_s": sim, "wall_time_s": wall, "rtf": sim / wall if wall > 0 else None,

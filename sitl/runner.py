@@ -16,6 +16,9 @@ Per tick k (t_k = k / CONTROL_RATE), in this order in both shells:
     side.command(controls, armed)                 # the core's command from tick k: acts from t_{k+1}
     side.record(setpoint, est, saturated)         # what the core flew at tick k; stability checks
 
+(the sitl process pipelines this: it observes tick k+1 before command k arrives, ``sitl.hil``; the log is
+the same, ``advance`` logging the command held from t_k).
+
 The command computed from tick k's samples acts from t_{k+1} (one control period of computation delay, as on
 a real flight computer): that is what lets the two-process shell step the plant while the autopilot computes.
 Commands cross the HIL channel encoding (``autopilot.actuators`` -> ``sitl.actuators``) in both shells, and the
@@ -31,17 +34,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from autopilot.actuators import encode_controls
+from autopilot.actuators import COLL_MAX, COLL_MIN, CYC_MAX, DIFF_MAX
 from autopilot.control.base import Controller, Setpoint
 from autopilot.core import CONTROL_PERIOD_US, CONTROL_RATE, FlightCore, TrajectoryGuidance
 from autopilot.hil_link import initial_condition
 
+from . import actuators as _act
 from . import model
 from .actuators import decode_controls
 from .environment import WindField
 from .params import EnvironmentParams, VehicleParams
-from .plant import Plant, PlantError, quat_to_euler, tilt_angle
+from .plant import Plant, quat_to_euler
 from .sensors import truth_sample
 
 PHYSICS_RATE = 1000
@@ -76,6 +81,69 @@ def _f32(v) -> float:
     return float(np.float32(v))
 
 
+# the HIL channel encoding (autopilot.actuators.encode_controls -> sitl.actuators.decode_controls) fused for
+# the in-process shell: the same float64 operations and the same float32 rounding, so both shells apply
+# bit-identical commands (tests/test_shells.py); the two modules' constants are checked to agree here
+assert (COLL_MIN, COLL_MAX, CYC_MAX, DIFF_MAX) == (_act.COLL_MIN, _act.COLL_MAX, _act.CYC_MAX, _act.DIFF_MAX)
+_CH_CENTRE = np.array(_act._CENTRE)
+_CH_HALF = np.array(_act._HALF)
+
+
+@njit(cache=True)
+def _through_channels(u, armed, idle_collective, centre, half, out):
+    if not armed:
+        out[0], out[1], out[2], out[3] = idle_collective, 0.0, 0.0, 0.0
+        return
+    for i in range(4):
+        c = (u[i] - centre[i]) / half[i]
+        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+        c = np.float64(np.float32(c))            # the link's float32 control
+        if not np.isfinite(c):
+            c = 0.0
+        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+        out[i] = centre[i] + c * half[i]
+
+
+@njit(cache=True)
+def _record_kernel(X, REF, U, JUMP, EST, sp_last, has_sp, s0, s1, s2, s3, i, ip, iold, k, half, has_est,
+                   p, v, q, out):
+    """One tick's log and checks: the setpoint (float32-rounded, or the last one held), the estimate, then
+    out = [finite, tilt, position error]; returns the change of the command-jump count in the window."""
+    if has_sp:
+        sp_last[0], sp_last[1] = np.float64(np.float32(s0)), np.float64(np.float32(s1))
+        sp_last[2], sp_last[3] = np.float64(np.float32(s2)), np.float64(np.float32(s3))
+    for j in range(4):
+        REF[i, j] = sp_last[j]
+    if has_est:
+        for j in range(3):
+            EST[i, j] = p[j]
+            EST[i, 3 + j] = v[j]
+        for j in range(4):
+            EST[i, 6 + j] = q[j]
+    finite = 1.0
+    for j in range(X.shape[1]):
+        if not np.isfinite(X[i, j]):
+            finite = 0.0
+    c = 1.0 - 2.0 * (X[i, 4] * X[i, 4] + X[i, 5] * X[i, 5])
+    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+    out[0] = finite
+    out[1] = np.arccos(c)
+    out[2] = np.sqrt((X[i, 0] - sp_last[0]) ** 2 + (X[i, 1] - sp_last[1]) ** 2 + (X[i, 2] - sp_last[2]) ** 2)
+    jump = False
+    if k > 0:
+        for j in range(4):
+            if abs(U[i, j] - U[ip, j]) > half[j]:
+                jump = True
+    old = 0
+    if iold >= 0:
+        old = 1 if JUMP[iold] else 0
+    JUMP[i] = jump
+    return (1 if jump else 0) - old
+
+
+_NO_EST = np.zeros(4)
+
+
 class PlantSide:
     """Plant + sensors + truth + held command + log + stability checks, stepped once per control tick."""
 
@@ -94,6 +162,9 @@ class PlantSide:
                                            2 * vehicle.cyclic_max, 2 * vehicle.cyclic_max,
                                            vehicle.collective_max - vehicle.collective_min])
         self.k = -1
+        self._chk = np.zeros(3)
+        self._nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
+        self._w = None
 
     RING = 1024   # ticks kept with keep=False (> the chatter window)
 
@@ -143,11 +214,17 @@ class PlantSide:
 
     @property
     def last_tick(self) -> bool:
+        """The last observed tick is the run's last."""
         return self.n_ctrl is not None and self.k >= self.n_ctrl
+
+    @property
+    def plant_failed(self) -> bool:
+        return bool(self._plant_error)
 
     # ---- per tick
     def observe(self):
-        """Tick k: -> (t_us, samples arriving at t_k, truth at x_k).  Logs x_k and the command held at t_k."""
+        """Tick k: -> (t_us, samples arriving at t_k, truth at x_k).  Logs x_k (``advance`` logs the command
+        held from t_k: the pipelined sitl process observes tick k+1 before command k has arrived)."""
         self.k += 1
         k = self.k
         if self.ring:
@@ -160,71 +237,104 @@ class PlantSide:
         t_us = k * CONTROL_PERIOD_US
         t = k * (self.sub * self.dt)
         x = self.x
-        self.T[i], self.X[i] = t, x
-        self.U[i] = self.u_applied
-        self.W[i] = self.plant.wind_at(t, x)
+        self.T[i] = t
+        self.X[i] = x
+        self._w = w = self.plant.wind_at(t, x)     # the wind at (t_k, x_k): logged, sensed, and the first
+        self.W[i] = w                               # physics step's
         self.n = min(k + 1, len(self.T)) if self.ring else k + 1
-        samples = self.sensors.sample(k, t_us, x, self.plant) if self.sensors is not None else ()
+        samples = self.sensors.sample(k, t_us, x, self.plant, w) if self.sensors is not None else ()
         return t_us, samples, truth_sample(t_us, x)
 
     def advance(self) -> None:
         """Physics x_k -> x_{k+1} with the command held since t_k.  A plant failure ends the run after tick k
-        is recorded (``record`` reports it)."""
+        is recorded (``record`` reports it).  Logs the command held over [t_k, t_{k+1})."""
+        u = self.u_applied
+        self.U[self.i] = u
         if self._plant_error:
             return
-        t = self.k * (self.sub * self.dt)
+        dt = self.dt
+        t = self.k * (self.sub * dt)
         x = self.x
-        try:
-            for j in range(self.sub):
-                x = self.plant.step(x, self.u_applied, t + j * self.dt, self.dt, self._bufs[j % 2])
-            self.x = x.copy()
-        except PlantError as exc:
-            self._plant_error = str(exc)
+        plant = self.plant
+        consts, aux, bufs = plant.consts, plant._aux, self._bufs
+        w = self._w
+        for j in range(self.sub):      # Plant.step, with the wind at t_k already evaluated by observe()
+            tj = t + j * dt
+            if j:
+                w = plant.wind_at(tj, x)
+            xnew = bufs[j % 2]
+            if model.rk4_step(x, u, w, plant.density(x), dt, consts, xnew, aux) != 0.0:
+                self._plant_error = f"rotor inflow did not converge at t = {tj:.4f} s"
+                return
+            if not math.isfinite(xnew[0] + xnew[2] + xnew[7] + xnew[10] + xnew[13]):
+                self._plant_error = f"plant state became non-finite at t = {tj:.4f} s"
+                return
+            x = xnew
+        self.x = x.copy()
 
     def command(self, controls, armed: bool) -> None:
         """The core's command from tick k (16 HIL controls, armed flag): it acts from t_{k+1}."""
         decode_controls(controls, armed, self.idle_collective, self._u_next)
         self.u_applied, self._u_next = self._u_next, self.u_applied
 
-    def record(self, setpoint, est=None, saturated: bool = False) -> bool:
-        """What the core flew at tick k: ``setpoint`` (n, e, d, yaw) or None (idle: the last one is held),
-        ``est`` the 10-vector estimate (or None).  Runs the stability checks; returns False once the run ends
-        (diverged, limit cycle, plant failure, or the last tick)."""
-        k, i = self.k, self.i
-        if setpoint is not None:
-            sp = self.sp_last
-            sp[0], sp[1], sp[2], sp[3] = (_f32(setpoint[0]), _f32(setpoint[1]), _f32(setpoint[2]),
-                                          _f32(setpoint[3]))
-        self.REF[i] = self.sp_last
+    def command_u(self, u, armed: bool) -> None:
+        """``command`` for the in-process shell: the core's u (rad) through the HIL channel encoding and
+        decoding in one kernel (bit for bit what the link delivers)."""
+        _through_channels(u, armed, self.idle_collective, _CH_CENTRE, _CH_HALF, self._u_next)
+        self.u_applied, self._u_next = self._u_next, self.u_applied
+
+    def record(self, setpoint, est=None, saturated: bool = False, tick: int | None = None) -> bool:
+        """What the core flew at tick ``tick`` (default: the last observed one): ``setpoint`` (n, e, d, yaw) or
+        None (idle: the last one is held), ``est`` the estimate (position, velocity, quaternion) or None.  Runs
+        the stability checks; returns False once the run ends (diverged, limit cycle, plant failure, or the
+        last tick), and then drops any tick observed after it (the sitl process observes tick k+1 before tick
+        k's command arrives)."""
+        k = self.k if tick is None else tick
+        cap = len(self.T)
+        i = k % cap if self.ring else k
+        nwin = self._nwin
+        if setpoint is None:
+            has_sp, s0 = False, (0.0, 0.0, 0.0, 0.0)
+        else:
+            has_sp, s0 = True, setpoint
+        if est is None:
+            has_est, e = False, (_NO_EST, _NO_EST, _NO_EST)
+        else:
+            has_est, e = True, est
+        chk = self._chk
+        self._n_jumps += _record_kernel(self.X, self.REF, self.U, self.JUMP, self.EST, self.sp_last, has_sp,
+                                        float(s0[0]), float(s0[1]), float(s0[2]), float(s0[3]), i, (k - 1) % cap,
+                                        (k - nwin) % cap if k >= nwin else -1, k, self._half_range, has_est,
+                                        e[0], e[1], e[2], chk)
         self.SAT[i] = saturated
-        if est is not None:
-            self.EST[i] = est
-        x = self.X[i]
+        if self.stable:
+            self._check(k, i, chk)
+        if not self.stable or (self.n_ctrl is not None and k >= self.n_ctrl):
+            self.done = True
+            self.forget_after(k)     # a tick observed ahead
+        return not self.done
+
+    def _check(self, k: int, i: int, chk) -> None:
         t = self.T[i]
-        tilt = float(tilt_angle(x[3:7]))
-        err = math.sqrt(float((x[0] - self.sp_last[0]) ** 2 + (x[1] - self.sp_last[1]) ** 2
-                              + (x[2] - self.sp_last[2]) ** 2))
-        if not np.all(np.isfinite(x)):
+        if chk[0] == 0.0:
             self.stable, self.reason = False, f"non-finite state at t = {t:.2f} s"
-        elif tilt > MAX_TILT_STABLE:
-            self.stable, self.reason = False, f"tilt {math.degrees(tilt):.0f} deg at t = {t:.2f} s (diverged)"
-        elif err > MAX_ERROR_STABLE:
-            self.stable, self.reason = False, f"position error {err:.0f} m at t = {t:.2f} s (diverged)"
-        nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
-        U, cap = self.U, len(self.U)
-        jump = k > 0 and bool(np.any(np.abs(U[i] - U[(k - 1) % cap]) > self._half_range))
-        old = int(self.JUMP[(k - nwin) % cap]) if k >= nwin else 0
-        self.JUMP[i] = jump
-        self._n_jumps += int(jump) - old
-        if self.stable and self._n_jumps > MAX_CHATTER_JUMPS:
+        elif chk[1] > MAX_TILT_STABLE:
+            self.stable, self.reason = False, f"tilt {math.degrees(chk[1]):.0f} deg at t = {t:.2f} s (diverged)"
+        elif chk[2] > MAX_ERROR_STABLE:
+            self.stable, self.reason = False, f"position error {chk[2]:.0f} m at t = {t:.2f} s (diverged)"
+        elif self._n_jumps > MAX_CHATTER_JUMPS:
             self.stable, self.reason = False, (
                 f"limit cycle: {self._n_jumps} actuator commands jumped by over half their range in the "
                 f"{CHATTER_WINDOW_S:g} s before t = {t:.2f} s (saturated oscillation)")
-        if self.stable and self._plant_error:
+        elif self._plant_error:
             self.stable, self.reason = False, self._plant_error
-        if not self.stable or self.last_tick:
-            self.done = True
-        return not self.done
+
+    def forget_after(self, k: int) -> None:
+        """Drop the ticks observed after tick ``k`` (the last recorded one): the log ends at tick k."""
+        if k < self.k:
+            self.k = k
+            cap = len(self.T)
+            self.n = max(0, min(k + 1, cap) if self.ring else k + 1)
 
     def finish(self) -> FlightLog:
         """The flight log (with ``keep=False``: only the last ticks, oldest first)."""
@@ -237,13 +347,6 @@ class PlantSide:
                          u=self.U[:n].copy(), saturated=self.SAT[:n].copy(), wind=self.W[:n].copy(),
                          est=self.EST[:n].copy(), stable=self.stable, reason=self.reason,
                          wall_time_s=time.perf_counter() - self._wall0)
-
-
-def core_estimate(core: FlightCore) -> np.ndarray | None:
-    st = core.record.state
-    if st is None:
-        return None
-    return np.concatenate((st.position, st.velocity, st.quaternion))
 
 
 class InProcessRunner:
@@ -274,17 +377,19 @@ class InProcessRunner:
         side.start(x0, duration)
         if on_ground is None:
             on_ground = side.on_ground0
+        observe, advance, command_u, record, step = side.observe, side.advance, side.command_u, side.record, core.step
+        t_us, samples, truth = observe()
+        pos, yaw = initial_condition(truth)
+        core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
         while True:
-            t_us, samples, truth = side.observe()
-            if side.k == 0:
-                pos, yaw = initial_condition(truth)
-                core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
-            out = core.step(t_us, samples, truth)
+            out = step(t_us, samples, truth)
             rec = core.record
-            sp = rec.setpoint
-            side.advance()
-            side.command(encode_controls(out.u, out.armed), out.armed)
-            if not side.record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
-                               core_estimate(core), bool(out.saturated.any())):
+            sp, st = rec.setpoint, rec.state
+            advance()
+            command_u(out.u, out.armed)
+            if not record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
+                          None if st is None else (st.position, st.velocity, st.quaternion),
+                          bool(out.saturated.any())):
                 break
+            t_us, samples, truth = observe()
         return side.finish()

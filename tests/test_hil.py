@@ -236,6 +236,33 @@ def _spawn(args):
                             stderr=subprocess.PIPE, text=True)
 
 
+class _Stderr:
+    """Reads a child's stderr in a thread, noting when each line arrived (monotonic s)."""
+
+    def __init__(self, proc):
+        import threading
+
+        self.lines: list[tuple[float, str]] = []
+        self._t = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._t.start()
+
+    def _read(self, proc):
+        for line in proc.stderr:
+            self.lines.append((time.monotonic(), line))
+
+    def text(self) -> str:
+        self._t.join(timeout=10)
+        return "".join(line for _, line in self.lines)
+
+    def first(self, needle: str) -> float:
+        """When the first line containing ``needle`` arrived (inf: never)."""
+        return next((t for t, line in self.lines if needle in line), math.inf)
+
+
+REPORT_S = 5.0        # a lost peer is reported (the error line printed) within this many wall s ...
+EXIT_S = 15.0         # ... and the process has exited within this (interpreter teardown is slow on a loaded host)
+
+
 def _kill(*procs):
     for p in procs:
         if p is not None and p.poll() is None:
@@ -277,13 +304,15 @@ def test_autopilot_reports_a_vanished_simulator():
         assert [M.decode_actuator_controls(f.payload)[0] for f in answers] == [2000 * k for k in range(20)]
         t, flags, controls, mode = M.decode_actuator_controls(answers[-1].payload)
         assert flags & 1 and not mode & 128 and list(controls) == [0.0] * 16   # sits disarmed
+        err = _Stderr(ap)
         t0 = time.monotonic()
         conn.close()
-        ap.wait(timeout=10)
+        ap.wait(timeout=EXIT_S + 5)
         dt = time.monotonic() - t0
-        err = ap.stderr.read()
-        assert ap.returncode == 1 and dt < 5.0
-        assert "link" in err.splitlines()[-1] and "error: autopilot" in err
+        text = err.text()
+        assert ap.returncode == 1 and dt < EXIT_S
+        assert err.first("error: autopilot") - t0 < REPORT_S
+        assert "link" in text.splitlines()[-1] and "error: autopilot: simulator closed the link" in text
     finally:
         _kill(ap)
 
@@ -293,10 +322,11 @@ def test_autopilot_reports_a_silent_simulator():
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--link-timeout", "1.5"])
     try:
         conn, _ = _serve_ticks(4560 + inst, 5)
+        err = _Stderr(ap)
         t0 = time.monotonic()
-        ap.wait(timeout=15)
-        assert ap.returncode == 1 and time.monotonic() - t0 < 5.0
-        assert "silent" in ap.stderr.read()
+        ap.wait(timeout=EXIT_S + 5)
+        assert ap.returncode == 1 and time.monotonic() - t0 < EXIT_S
+        assert 1.5 <= err.first("error: autopilot: simulator silent for 1.5 s") - t0 < REPORT_S
         conn.close()
     finally:
         _kill(ap)
@@ -334,12 +364,13 @@ def test_sitl_reports_a_vanished_autopilot_and_counts_garbage():
                     M.add_actuator_controls(w, t_us, [0.0] * 16, False)
                     s.sendall(w.take())
                     ticks += 1
+        rd = _Stderr(sim)
         t0 = time.monotonic()
         s.close()
-        sim.wait(timeout=10)
-        err = sim.stderr.read()
-        assert sim.returncode == 1 and time.monotonic() - t0 < 5.0
-        assert "error: sitl: autopilot closed the link" in err
+        sim.wait(timeout=EXIT_S + 5)
+        err = rd.text()
+        assert sim.returncode == 1 and time.monotonic() - t0 < EXIT_S
+        assert rd.first("error: sitl: autopilot closed the link") - t0 < REPORT_S
         assert '"stale_commands": 1' in err and '"garbage_bytes": 0' not in err
     finally:
         if s is not None:
@@ -358,11 +389,35 @@ def test_killing_the_sitl_process_stops_the_autopilot():
         assert f"autopilot: instance {inst}" in line, line
         time.sleep(1.0)
         assert ap.poll() is None
+        rd = _Stderr(ap)
         t0 = time.monotonic()
         sim.kill()
-        ap.wait(timeout=10)
-        err = ap.stderr.read()
-        assert ap.returncode == 1 and time.monotonic() - t0 < 5.0
-        assert "error: autopilot: simulator" in err and "link" in err
+        ap.wait(timeout=EXIT_S + 5)
+        err = rd.text()
+        assert ap.returncode == 1 and time.monotonic() - t0 < EXIT_S
+        assert rd.first("error: autopilot: simulator closed the link") - t0 < REPORT_S
+        assert "link" in err
+    finally:
+        _kill(ap, sim)
+
+
+@pytest.mark.slow
+def test_killing_the_autopilot_process_stops_the_sitl():
+    """The reverse: SIGKILL the autopilot mid-flight: the sitl process reports the lost link, exit 1."""
+    inst = free_instance()
+    sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "1", "--link-timeout", "3"])
+    ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--check", "hover"])
+    try:
+        line = ap.stderr.readline()
+        assert f"autopilot: instance {inst}" in line, line
+        time.sleep(1.0)
+        assert sim.poll() is None
+        rd = _Stderr(sim)
+        t0 = time.monotonic()
+        ap.kill()
+        sim.wait(timeout=EXIT_S + 5)
+        err = rd.text()
+        assert sim.returncode == 1 and time.monotonic() - t0 < EXIT_S
+        assert rd.first("error: sitl: autopilot closed the link") - t0 < REPORT_S, err
     finally:
         _kill(ap, sim)

@@ -59,3 +59,24 @@ def test_another_seed_another_flight(flights):
     assert la.state.shape == lo.state.shape
     diff = np.abs(la.state[:, 0:3] - lo.state[:, 0:3]).max()
     assert diff > 1e-4          # turbulence drawn from another seed moves the vehicle differently
+
+
+def test_compiled_trajectory_guidance_is_the_trajectory_bit_for_bit():
+    """The core evaluates a scenario's Trajectory with a kernel; its setpoints are Trajectory.__call__'s
+    exactly (at every control instant and at every segment boundary), and it says 'landing' when due."""
+    from autopilot.core import TrajectoryGuidance
+    from sitl.scenarios import NAMES, build
+
+    for name in NAMES:
+        sc = build(name, -0.3)
+        g = TrajectoryGuidance(sc.trajectory, sc.land_at)
+        assert g._tables is not None
+        edges = [t for s in sc.trajectory.segments for t in (s.t0, s.t1, np.nextafter(s.t1, 0.0))]
+        for t in [*np.arange(0.0, sc.duration + 1.0, 0.01).tolist(), *edges, -1.0]:
+            a, b = sc.trajectory(t), g.setpoint(t)
+            assert a.yaw == b.yaw
+            for f in ("position", "velocity", "acceleration"):
+                assert np.array_equal(getattr(a, f), getattr(b, f)), (name, t, f)
+        if sc.land_at is not None:
+            assert not g.update(sc.land_at - 1.002, None, False).landing
+            assert g.update(sc.land_at - 1.0, None, False).landing
