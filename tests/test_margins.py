@@ -389,3 +389,16 @@ def test_gain_margins_of_a_conditionally_stable_loop():
     assert _closed_loop_is_stable(L(k))
     for factor_db, stable in ((0.98 * up, True), (1.02 * up, False), (-0.98 * down, True), (-1.02 * down, False)):
         assert _closed_loop_is_stable(L(k * 10 ** (factor_db / 20))) is stable, factor_db
+
+
+def test_gain_margins_ignore_phase_wraps():
+    """400 / (s + 1)^5: the phase runs from 0 to -450 deg and crosses -180 deg once (w = tan 36 deg, where
+    |L| = 400 / (1 + w^2)^2.5 > 1: a downward margin).  Passing -360 deg (w = tan 72 deg, |L| ~ 1.13) is a
+    wrap of the phase, not a -180 crossing, and must not count (it would give a 1 dB downward margin)."""
+    from autopilot.control.design.analysis import OMEGA, gain_margins
+
+    L = ct.tf([400.0], np.poly([-1.0] * 5))
+    w180 = math.tan(math.radians(36.0))
+    up, down = gain_margins(L, OMEGA)
+    assert up == math.inf
+    assert down == pytest.approx(20 * math.log10(400.0 / (1 + w180**2) ** 2.5), abs=0.02)
