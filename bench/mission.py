@@ -8,7 +8,8 @@ flight, landing and disarm, the per-waypoint report.  ``flight_time_s`` is the v
 time (from ``mars-gcs fly``'s JSON).  Printed:
 
     mission_load <1-min load average before> <after>     (other work on the machine skews the figures)
-    mission_run <k> flight_time_s <s> wall_s <s> rtf <x> ok <bool>
+    mission_run <k> flight_time_s <s> wall_s <s> rtf <x> ok <bool> cpu_s <s>  (CPU of every process of the
+                                                   run, the SITL's start-up included: the cost without the load)
     mission_wall_s <median>
     mission_rtf <median of simulated flight time / wall time>   (last line; the target is >= 10)
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -88,11 +90,15 @@ def main(argv=None) -> int:
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench-mission-") as d:
         for k in range(args.repeat):
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             r = fly_once(Path(args.mission), args.instance, args.feedback, Path(d), args.timeout)
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            r["cpu_s"] = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
             r["rtf"] = r["flight_time_s"] / r["wall_s"]
             runs.append(r)
             print(f"mission_run {k} flight_time_s {r['flight_time_s']:.1f} wall_s {r['wall_s']:.1f} "
-                  f"rtf {r['rtf']:.2f} ok {r['ok']}", flush=True)
+                  f"rtf {r['rtf']:.2f} ok {r['ok']} cpu_s {r['cpu_s']:.1f} (all processes, start-up included)",
+                  flush=True)
     print(f"mission_load {load0:.2f} {os.getloadavg()[0]:.2f}")
     print(f"mission_wall_s {statistics.median(r['wall_s'] for r in runs):.1f}")
     print(f"mission_rtf {statistics.median(r['rtf'] for r in runs):.2f}")

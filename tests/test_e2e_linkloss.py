@@ -97,6 +97,7 @@ def test_guided_link_loss_at_speedup_0_returns_and_lands(tmp_path):
     assert not g.armed
 
 
+@pytest.mark.slow        # a whole mission; the same fact is checked in CI by test_e2e_bad_input's flight
 def test_auto_carries_on_when_the_link_is_lost_at_speedup_0(tmp_path):
     timeout_s = 2.5
     points = [(3.0, 0.0, 3.0), (3.0, 3.0, 3.0), (0.0, 0.0, 3.0)]
