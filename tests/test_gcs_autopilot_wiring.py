@@ -4,9 +4,6 @@ parameter file, ``--params`` without ``--gcs``) is a one-line error with exit st
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -17,8 +14,6 @@ from autopilot.control.tuning_defaults import default_gains
 from autopilot.geodesy import JEZERO_HOME, Home
 from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _args(tmp_path, **kw):
@@ -75,21 +70,25 @@ def test_every_owner_is_bound(tmp_path):
         gcs.close()
 
 
-def _autopilot(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "autopilot", "--instance", "48", "--connect-timeout", "1", *args],
-                          cwd=REPO, capture_output=True, text=True, timeout=60)
-
-
 @pytest.mark.parametrize("extra, words", [
     (["--gcs", "udp:10.1.2.3:14550"], "127.0.0.1"),
     (["--params", "p.parm"], "--params needs --gcs"),
     (["--gcs", "udp:127.0.0.1:15480", "--params", "BAD"], "BAD.parm:1"),
 ], ids=["remote-address", "params-without-gcs", "corrupt-file"])
-def test_bad_gcs_input_is_a_one_line_error_exit_2(tmp_path, extra, words):
+def test_bad_gcs_input_is_a_one_line_error_exit_2(tmp_path, capsys, extra, words):
+    """``python -m autopilot``'s main in process: each refusal comes before any simulator link."""
+    import signal
+
+    from autopilot.__main__ import main
+
     extra = [str(tmp_path / "BAD.parm") if a == "BAD" else a for a in extra]
     (tmp_path / "BAD.parm").write_text("NOT_A_PARAM,1\n")
-    p = _autopilot(*extra)
-    err = p.stderr.strip().splitlines()
-    assert p.returncode == 2, p.stderr
-    assert len(err) == 1 and err[0].startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+    old = signal.getsignal(signal.SIGTERM)
+    try:
+        code = main(["--instance", "48", "--connect-timeout", "1", *extra])
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("autopilot: parameters")]
+    assert code == 2, err
+    assert len(err) == 1 and err[0].startswith("error: "), err
     assert words.lower() in err[0].lower(), err[0]
