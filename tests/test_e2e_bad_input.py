@@ -76,6 +76,7 @@ def one_line_error(p: subprocess.CompletedProcess) -> str:
     return err
 
 
+@pytest.mark.slow        # a whole mission; CI: each bad input at endpoint/CLI level (test_gcs_endpoint_*)
 def test_bad_input_while_flying_keeps_the_mission(tmp_path):
     garbage = b"\xfd\x09\x00\x00\x07garbage that claims to be a frame"
     with Sitl(47, tmp_path) as sitl, Gcs(sitl.port) as g:
@@ -156,6 +157,7 @@ def _sitl_cmd(log_dir) -> list[str]:
             "udp:127.0.0.1:15460", "--log", str(log_dir), "--duration", "5"]
 
 
+@pytest.mark.slow        # three SITL starts; CI: tests/test_gcs_autopilot_wiring.py in process
 def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
     with Sitl(46, tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)

@@ -126,6 +126,7 @@ def test_auto_carries_on_when_the_link_is_lost_at_speedup_0(tmp_path):
     assert_mission_flown(g.seen.reached, targets, Truth.load(sitl.tlog), "AUTO without a link", final)
 
 
+@pytest.mark.slow        # ~25 s of real time flown; CI: the endpoint's fake-clock tests at both speedups
 def test_guided_link_loss_at_speedup_1_lands(tmp_path):
     timeout_s = 2.5
     with Sitl(45, tmp_path, speedup=1.0) as sitl, Gcs(sitl.port) as g:
