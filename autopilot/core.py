@@ -168,6 +168,7 @@ class FlightCore:
         self.landed = True
         self.on_ground = True
         self.ground_z = math.inf        # NED z of the centre of mass resting on the ground (from reset/landing)
+        self._at_rest: bool | None = None   # what the estimator was last told (idle on the ground)
         self.record = CoreRecord()
 
     # ---- lifecycle
@@ -183,6 +184,7 @@ class FlightCore:
         if self.estimator is not None:
             self.estimator.reset(t_us, position_ned=tuple(float(v) for v in position_ned), yaw=float(yaw))
             self.estimator.set_on_ground(on_ground)
+        self._at_rest = None
         self.record = CoreRecord(t_us=t_us)
 
     def arm(self) -> None:
@@ -193,6 +195,15 @@ class FlightCore:
 
     def disarm(self) -> None:
         self.armed = False
+
+    def _set_at_rest(self, at_rest: bool) -> None:
+        """Tell the estimator whether the vehicle rests (idle command on the ground: zero-rate aiding holds)
+        or the controller flies it (armed on its feet it is nearly weightless and turns slowly)."""
+        if at_rest != self._at_rest:
+            self._at_rest = at_rest
+            f = getattr(self.estimator, "set_at_rest", None)
+            if f is not None:
+                f(at_rest)
 
     # ---- the step
     def estimate(self, t_us: int, samples: Sequence[Sample], truth: TruthSample | None) -> VehicleState:
@@ -218,7 +229,11 @@ class FlightCore:
             self.armed = False
             self.landed = True
             self.ground_z = float(st.position[2])
-        if self.armed and sp is not None:
+        if self.armed and sp is not None and not (self.on_ground and self.estimator is not None
+                                                   and not getattr(self.estimator, "aligned", True)):
+            # (on the ground the estimator aligns first: idle, at rest, until it has levelled)
+            if self._at_rest is not False:
+                self._set_at_rest(False)
             cmd = self.controller.step(st, sp, self.dt)
             if self.on_ground and st.position[2] < self.ground_z - self.land.liftoff_height:
                 self._set_on_ground(False)   # lifted off
@@ -227,6 +242,8 @@ class FlightCore:
         if self.armed:   # armed with nothing to fly: hold idle (spinning on the ground)
             self.controller.reset()
         self._set_on_ground(True)
+        if self._at_rest is not True:
+            self._set_at_rest(True)
         rec.command = None
         return CoreOutput(self.idle_u, self.armed, self._no_sat)
 

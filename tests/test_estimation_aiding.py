@@ -146,6 +146,10 @@ def test_stationary_jacobian():
     np.testing.assert_allclose(m.innovation[3:], [1e-3] * 3, atol=1e-12)
     np.testing.assert_allclose(m.innovation[:3], -xn[3:6])
     np.testing.assert_allclose(m.H, numeric_jacobian(stationary.predict, xn), atol=1e-8)
+    v = stationary.model(xn, xn[10:13] + 1e-3, cfg, rate=False)       # armed on the ground: velocity only
+    np.testing.assert_allclose(v.innovation, -xn[3:6])
+    np.testing.assert_allclose(v.H, numeric_jacobian(stationary.predict_velocity, xn), atol=1e-8)
+    np.testing.assert_allclose(v.R, np.eye(3) * 0.02 ** 2)
 
 
 def test_boxplus_is_multiplicative_and_inject_resets_covariance():

@@ -59,7 +59,7 @@ def test_nominal_flight_meets_the_issue_targets(seed):
     # rates are gyro minus the estimated bias: close to the true rates (noise 2.7e-3 rad/s per sample)
     assert r.rms(np.linalg.norm(r.rates - r.truth_rates, axis=1), m) < 6e-3
     # healthy all through the flight once aligned, nothing rejected, no time-check failure
-    assert r.healthy[r.t > 0.5].all()
+    assert r.healthy[r.t > EkfParams().align_time + 0.3].all()
     st = r.statuses[-1]
     assert st.time_checks.failures == 0 and not st.time_checks.fault
     assert sum(st.innovation_rejects().values()) <= 3
@@ -224,7 +224,8 @@ def test_api_contract():
         est.handle("not a sample")
     with pytest.raises(EstimatorError):
         est.reset(0, position_ned=(1.0, math.nan, 0.0))
-    for k in range(1, 400):
+    n = int(EkfParams().align_time / 0.002) + 200                    # aligned, then 0.4 s more
+    for k in range(1, n):
         est.handle(ImuSample(k * 2000, (0.0, 0.0, 0.0), (0.0, 0.0, -G_MARS)))
         est.handle(RangeSample(k * 2000, 0.12, 0.05, 40.0)) if k % 10 == 0 else None   # sensor 8 cm low
         est.handle(TiltSample(k * 2000, 0.0, 0.0, True)) if k % 50 == 0 else None
@@ -241,7 +242,7 @@ def test_api_contract():
     o.position[0] = 99.0                                              # a copy, not the filter's buffer
     assert est.output().position[0] == pytest.approx(1.0, abs=1e-3)
     # a bad IMU stamp (not advancing) is dropped and counted, never integrated
-    est.handle(ImuSample(399 * 2000, (1.0, 0.0, 0.0), (0.0, 0.0, -G_MARS)))
+    est.handle(ImuSample((n - 1) * 2000, (1.0, 0.0, 0.0), (0.0, 0.0, -G_MARS)))
     assert est.status.imu.dropped == 1
 
 
@@ -271,3 +272,40 @@ def test_estimation_never_imports_sitl():
                 assert not any(a.name.split(".")[0] == "sitl" for a in node.names), f
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 assert (node.module or "").split(".")[0] != "sitl", f
+
+
+@pytest.mark.parametrize("at_rest", [True, False])
+def test_zero_rate_aiding_only_at_rest(at_rest):
+    """Armed on its feet (the controller flying a ground setpoint) the vehicle turns slowly: told it is not
+    at rest the filter keeps the aligned gyro bias and follows the turn; at rest (disarmed) the mean gyro
+    is the bias, and a reading that does not change is no turn."""
+    b = np.array([1e-3, -1e-3, 2e-3])            # rad/s gyro bias
+    turn = 3e-3                                   # rad/s true yaw rate after the alignment
+    est = NavFilter(EkfParams(), G_MARS)
+    est.reset(0, position_ned=(0.0, 0.0, -0.2), yaw=0.0)
+    est.set_on_ground(True)
+    n_al = int(EkfParams().align_time / 0.002)
+    n = n_al + 1500                               # 3 s after the alignment
+    yaw = 0.0
+    for k in range(1, n):
+        g = b.copy()
+        if k > n_al + 5:
+            if k == n_al + 6:
+                est.set_at_rest(at_rest)
+            g[2] += turn
+            yaw += turn * 0.002
+        # a level vehicle turning about the vertical: the accelerometer does not see it
+        est.handle(ImuSample(k * 2000, tuple(g), (0.0, 0.0, -G_MARS)))
+        if k % 50 == 0:
+            est.handle(TiltSample(k * 2000, 0.0, 0.0, True))
+    o = est.output()
+    yaw_est = math.atan2(2 * (o.quaternion[0] * o.quaternion[3]), 1 - 2 * o.quaternion[3] ** 2)
+    xn, _ = est.filter_state
+    assert est.aligned and est.status.healthy
+    if at_rest:
+        assert xn[12] == pytest.approx(b[2] + turn, abs=3e-4)     # the reading is the bias
+        assert abs(yaw_est) < 0.2 * yaw
+    else:
+        assert xn[12] == pytest.approx(b[2], abs=1e-4)            # the aligned bias is kept
+        assert yaw_est == pytest.approx(yaw, rel=0.05)            # and the turn is followed
+        assert est.status.ground.fused > 20                       # zero velocity still fused

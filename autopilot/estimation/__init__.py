@@ -28,14 +28,14 @@ What is observable, and what is not:
 - Horizontal velocity: observable from flow x height (and zero-velocity on the ground).  Its noise grows
   with height, its scale error is the height error.
 - Heading: NOT observable in flight (no magnetometer, no landmarks): it starts from the ``reset`` yaw and
-  drifts with the residual yaw-rate bias (estimated on the ground from zero-rate aiding, frozen in the air).
+  drifts with the residual yaw-rate bias (estimated at rest on the ground from zero-rate aiding, frozen in the air).
 - Horizontal position: NOT observable: it is integrated velocity and drifts (random walk of the velocity
   error plus heading error x distance flown), as Ingenuity's did.  Its variance grows without bound.
 - Gyro bias x/y: observable in flight through attitude; z only on the ground.
 
 API (the flight core's view): ``NavFilter(params, gravity)``, ``reset(t_us, position_ned, yaw)``,
 ``handle(sample)``, ``output() -> NavOutput``, ``status -> EstimatorStatus``, ``set_on_ground(bool)``,
-``set_camera_enabled(bool)``, ``time_checks`` (bool, default on).
+``set_at_rest(bool)`` (disarmed on the ground: zero-rate aiding), ``set_camera_enabled(bool)``, ``time_checks`` (bool, default on).
 """
 
 from .filter import EstimatorError, NavFilter, NavOutput, quat_from_euler

@@ -83,12 +83,13 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
 class NavFilter:
     """Navigation filter.  Call ``reset`` once, then ``handle`` every sample in arrival order."""
 
-    def __init__(self, params: EkfParams, gravity: float, time_checks: bool = True) -> None:
+    def __init__(self, params: EkfParams, gravity: float, time_checks: bool | None = None) -> None:
         if not (math.isfinite(gravity) and gravity > 0.0):
             raise EstimatorError(f"gravity must be a positive number of m/s^2, got {gravity!r}")
         self.p = params
         self.gravity = float(gravity)
-        self._time_checks = bool(time_checks)
+        # camera time checks: the argument if given, else the parameter TC_ENABLE
+        self._time_checks = bool(params.tchk_on >= 0.5) if time_checks is None else bool(time_checks)
         p = params
         r_imu = np.array([p.imu_pos_x, p.imu_pos_y, p.imu_pos_z])
         self._r_imu = r_imu
@@ -105,6 +106,8 @@ class NavFilter:
         self._half_pred_us = 0.5 * p.pred_dt * 1e6
         self._reset_done = False
         self._on_ground = True
+        self._aligned = False
+        self._at_rest: bool | None = None     # None: follow on_ground (nobody said otherwise)
         self._camera = True
 
     # ------------------------------------------------------------------ setup
@@ -140,6 +143,7 @@ class NavFilter:
         self._heap: list = []
         self._seq = 0
         self._ground_log: list[tuple[int, bool]] = [(self._t0, self._on_ground)]
+        self._rest_log: list[tuple[int, bool | None]] = [(self._t0, self._at_rest)]
         self._t_now = self._t0
         self._t_filter = self._t0
         self._t_aligned = self._t0
@@ -179,6 +183,11 @@ class NavFilter:
         K.replay_output(self._raw, self._rmeta, self._out, xn, self._kc, float(self._t_now))
 
     @property
+    def aligned(self) -> bool:
+        """Levelled (after ``align_time`` of IMU data at rest, or started from a given attitude)."""
+        return self._reset_done and self._aligned
+
+    @property
     def time_checks(self) -> bool:
         """Camera capture-time checks on (default) or off (the filter trusts every stamp)."""
         return self._time_checks
@@ -197,6 +206,18 @@ class NavFilter:
             self._on_ground = on_ground
             if self._reset_done:
                 self._ground_log.append((self._t_now, on_ground))
+
+    def set_at_rest(self, at_rest: bool) -> None:
+        """The flight software's belief that the vehicle is at rest (from now): on the ground with the idle
+        command (disarmed, or armed with nothing to fly), rotors not lifting.  Zero-rate aiding (gyro bias from the mean gyro) is fused only at rest; on the
+        ground but armed (the controller flying a ground setpoint, the vehicle nearly weightless on its
+        feet) zero velocity, leveling and the inclinometer stay, zero rate does not.  Until this is first
+        called, "at rest" follows ``set_on_ground``."""
+        at_rest = bool(at_rest)
+        if at_rest != self._at_rest:
+            self._at_rest = at_rest
+            if self._reset_done:
+                self._rest_log.append((self._t_now, at_rest))
 
     def set_camera_enabled(self, enabled: bool) -> None:
         """Camera samples are used only while enabled (Ingenuity ignored them in the final descent).
@@ -313,8 +334,8 @@ class NavFilter:
         self._push(float(s.t_us), _TILT, s)
 
     # ------------------------------------------------------------------ filter
-    def _ground_at(self, t_us: float) -> bool:
-        log = self._ground_log
+    @staticmethod
+    def _flag_at(log: list, t_us: float):
         flag = log[0][1]
         for tt, f in log:
             if tt <= t_us:
@@ -324,6 +345,13 @@ class NavFilter:
         if len(log) > 8 and log[1][0] < t_us - 2e6:
             del log[0]
         return flag
+
+    def _ground_at(self, t_us: float) -> bool:
+        return self._flag_at(self._ground_log, t_us)
+
+    def _rest_at(self, t_us: float) -> bool:
+        r = self._flag_at(self._rest_log, t_us)
+        return self._ground_at(t_us) if r is None else (r and self._ground_at(t_us))
 
     def _run_filter(self) -> None:
         dm = self._dmeta
@@ -392,7 +420,8 @@ class NavFilter:
         src = self._src["ground"]
         src.samples += 1
         dt = d[1]
-        if not self._fuse(src, stationary.model(self._xn, d[2:5] / dt, self._st_cfg), self.p.gnd_gate, d[0]) \
+        m = stationary.model(self._xn, d[2:5] / dt, self._st_cfg, rate=self._rest_at(d[0]))
+        if not self._fuse(src, m, self.p.gnd_gate, d[0]) \
                 and src.consecutive >= self.p.rej_max:
             # told "on the ground" but the velocity estimate disagrees persistently (landed on a drifted
             # estimate): the flight software knows better -- reset the velocity to rest

@@ -42,7 +42,9 @@ class EkfParams:
     delay_horizon: float = _p(0.12, "s", 0.0, 0.4,
                               "tuning: delayed-fusion horizon; covers camera latency (>= 1 frame) + half a "
                               "frame (EKF2 EKF2_OF_DELAY / buffer length)", "DELAY_HOR")
-    align_time: float = _p(0.2, "s", 0.01, 5.0, "tuning: accel/gyro averaging time for initial leveling",
+    align_time: float = _p(1.0, "s", 0.01, 5.0,
+                           "tuning: accel/gyro averaging at rest for initial leveling and gyro bias (white "
+                           "noise 1.2e-4 rad/s after 1 s; the flight core idles on the ground until aligned)",
                            "ALIGN_T")
     # --- IMU process noise
     gyr_noise: float = _p(3.0e-4, "rad/s/rtHz", 1e-6, 0.1,
@@ -60,8 +62,11 @@ class EkfParams:
                              "TILT_I_SD")
     yaw_init_sd: float = _p(1.0 * _DEG, "rad", 1e-4, 3.2, "tuning: heading given at reset (no magnetometer)",
                             "YAW_I_SD")
-    gyr_bias_init_sd: float = _p(0.01, "rad/s", 1e-5, 1.0,
-                                 "tuning: after removing the mean gyro during alignment", "GB_I_SD")
+    gyr_bias_init_sd: float = _p(1.0e-3, "rad/s", 1e-5, 1.0,
+                                 "tuning: after removing the mean gyro over align_time at rest (white noise "
+                                 "1.2e-4 rad/s) with margin; looser lets a lift-off transient move the "
+                                 "unobservable yaw-rate bias (0.01 gave 2 deg heading error in complex-gust)",
+                                 "GB_I_SD")
     acc_bias_init_sd: float = _p(0.3, "m/s^2", 1e-4, 5.0, "data: zero-g offset up to 40 mg (0.39 m/s^2)",
                                  "AB_I_SD")
     # --- mounting (body FRD, from the centre of mass; the filter navigates the IMU point)
@@ -104,6 +109,9 @@ class EkfParams:
                              "data: 30 frames/s in flight; 34 ms = 17 control periods (the nearest whole number "
                              "of 2 ms ticks, as the simulated pipeline runs)", "FRAME_T")
     # --- camera time checks (Flight 6)
+    tchk_on: float = _p(1.0, "bool", 0.0, 1.0,
+                        "design: 1 = check the camera capture stamps (sequence, latency, IMU consistency); "
+                        "0 = trust every stamp, as Ingenuity did on Flight 6", "TC_ENABLE")
     tchk_period_tol: float = _p(0.25, "frames", 0.01, 0.5,
                                 "tuning: stamp interval must be a whole number of frames within this", "TC_PER_TOL")
     tchk_lat_tol: float = _p(0.4, "frames", 0.05, 5.0,

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.control.base import make_controller
+from autopilot.control.base import Setpoint, make_controller
 from autopilot.control.gains import override_gains
 from autopilot.control.tuning_defaults import default_gains
-from autopilot.core import FEEDBACKS, TrajectoryGuidance
+from autopilot.core import FEEDBACKS, GuidanceOutput, TrajectoryGuidance
 from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
 
@@ -147,6 +147,53 @@ def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None
     return FlightSetup(name, vehicle, v, e, sp, sc, x0, u0, sc.start == "ground", float(rest), values)
 
 
+class TimeFaultLanding:
+    """Guidance of the in-process scenario flights with the filter: the scenario's trajectory until the
+    navigation filter latches a camera time fault, then a controlled landing where the estimate says the
+    vehicle is: brake at ``brake_accel`` to a stop (constant deceleration from the estimated velocity),
+    then descend at ``descent_rate`` to the resting height and touch down.  This is Ingenuity's Flight-53
+    response (vision/IMU inconsistency -> immediate safe landing) and what the navigator's estimator
+    failsafe does for missions in the autopilot process.  The status is read every ``check_every`` s
+    (flight-software data, no truth)."""
+
+    def __init__(self, inner: TrajectoryGuidance, estimator, rest_z: float, descent_rate: float = 1.0,
+                 brake_accel: float = 0.5, check_every: float = 0.1):
+        self.inner = inner
+        self.estimator = estimator
+        self.rest_z = float(rest_z)
+        self.descent_rate = float(descent_rate)
+        self.brake_accel = float(brake_accel)
+        self.check_every = check_every
+        self._next_check = 0.0
+        self.fault_t: float | None = None
+        self._p0 = self._v0 = np.zeros(3)
+        self._tb = 0.0
+        self._yaw = 0.0
+
+    def update(self, t: float, est, landed: bool) -> GuidanceOutput:
+        if self.fault_t is None:
+            if t >= self._next_check:
+                self._next_check = t + self.check_every
+                if self.estimator.status.time_checks.fault:
+                    self.fault_t = t
+                    self._p0 = np.array(est.position, dtype=float)
+                    self._v0 = np.array([est.velocity[0], est.velocity[1], 0.0], dtype=float)
+                    self._tb = max(0.5, float(np.hypot(self._v0[0], self._v0[1])) / self.brake_accel)
+                    self._yaw = float(self.inner.trajectory(t).yaw)
+            if self.fault_t is None:
+                return self.inner.update(t, est, landed)
+        s, tb, p0, v0 = t - self.fault_t, self._tb, self._p0, self._v0
+        if s < tb:       # braking: v = v0 (1 - s/tb), constant deceleration
+            pos = p0 + v0 * (s - s * s / (2.0 * tb))
+            return GuidanceOutput(Setpoint(position=pos, yaw=self._yaw, velocity=v0 * (1.0 - s / tb),
+                                           acceleration=-v0 / tb), False)
+        hold = p0 + v0 * (tb / 2.0)
+        z = min(self.rest_z, p0[2] + self.descent_rate * (s - tb))
+        down = z >= self.rest_z
+        return GuidanceOutput(Setpoint(position=np.array([hold[0], hold[1], z]), yaw=self._yaw,
+                                       velocity=np.array([0.0, 0.0, 0.0 if down else self.descent_rate])), down)
+
+
 def innovation_rejects(estimator) -> dict:
     return {k: int(v) for k, v in estimator.status.innovation_rejects().items()}
 
@@ -194,10 +241,12 @@ def est_metrics(log) -> dict:
 def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingenuity", seed: int = 0,
                  sets: list[str] | None = None, plot_dir: str | None = None, gains=None,
                  gain_sets: list[str] | None = None, log_path: str | None = None, feedback: str = "truth",
-                 shell: str = "inprocess", tlog_dir: str | None = None, duration: float | None = None) -> dict:
+                 shell: str = "inprocess", tlog_dir: str | None = None, duration: float | None = None,
+                 ekf: dict | None = None) -> dict:
     """Fly a scenario.  ``feedback`` truth|ekf (ekf: the sensors and the navigation filter in the loop);
     ``shell`` inprocess|lockstep (lockstep: through the sitl and autopilot processes over the HIL link at
-    --speedup 0, same flight bit for bit; ``tlog_dir`` keeps its logs)."""
+    --speedup 0, same flight bit for bit; ``tlog_dir`` keeps its logs).  ``ekf``: navigation-filter parameter
+    overrides by field name (``autopilot.estimation.EkfParams``, e.g. ``{"tchk_on": 0}``), in-process only."""
     if feedback not in FEEDBACKS:
         raise ScenarioError(f"unknown feedback {feedback!r}: choose one of {', '.join(FEEDBACKS)}")
     if shell not in SHELLS:
@@ -208,6 +257,16 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
     base = default_gains(controller, vehicle) if gains is None else gains
     ctrl = make_controller(controller, model, override_gains(base, gain_sets))
     extra: dict = {}
+    ekf_params = None
+    if ekf:
+        from autopilot.estimation import EkfParamError, EkfParams
+
+        if shell != "inprocess" or feedback != "ekf":
+            raise ScenarioError("EKF parameter overrides need --feedback ekf and the in-process shell")
+        try:
+            ekf_params = EkfParams().replace(**{k: float(v) for k, v in ekf.items()})
+        except (EkfParamError, TypeError, ValueError) as exc:
+            raise ScenarioError(str(exc)) from None
     if shell == "lockstep":
         if gains is not None:
             raise ScenarioError("the lockstep shell takes gain overrides as --gain LOOP.FIELD=VALUE only")
@@ -217,13 +276,18 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
                                                tlog_dir)
     else:
         sensors = SensorSuite(fs.sensor_params, seed, v) if feedback == "ekf" else None
-        core = build_core(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at), feedback)
+        core = build_core(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at), feedback, ekf_params)
         estimator = core.estimator
+        if estimator is not None:
+            core.guidance = TimeFaultLanding(core.guidance, estimator, rest)
         runner = InProcessRunner(v, e, core, seed=seed, u0=fs.u0, sensors=sensors)
         log = runner.run(fs.x0, sc.duration, on_ground=fs.on_ground)
         core_landed = core.landed
         if estimator is not None:
             extra["innovation_rejects"] = innovation_rejects(estimator)
+            tc = estimator.status.time_checks
+            extra["camera_time_fault"] = ({"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
+                                           "landing_from_s": core.guidance.fault_t} if tc.fault else None)
     # landed: flew, then came to rest on the ground (a vehicle that never took off did not land)
     left_ground = bool(log.state[:, 2].min() < rest - 0.1)
     landed = {"latched": sc.land_at is not None and core_landed and left_ground}
@@ -239,6 +303,7 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         "wall_time_s": float(log.wall_time_s),
         "landed": landed["latched"] if sc.land_at is not None else None,
         "overrides": values,
+        **({"ekf_overrides": dict(ekf)} if ekf else {}),
         "feedback": feedback,
         "shell": shell,
     }

@@ -3,6 +3,11 @@
 At rest the velocity is zero and the gyro reads its bias: z = (0, 0, 0, mean gyro over the interval),
 h(x) = (v, b_g).  This is what makes all three gyro-bias components (yaw included) observable before
 takeoff; in flight the yaw-rate bias is unobservable and heading drifts with what is left of it.
+
+Zero rate holds only while the vehicle is really at rest (disarmed: rotors not lifting).  Armed on its
+feet with the controller flying a ground setpoint the vehicle is nearly weightless and turns slowly with
+the controller; a zero-rate update would then learn that turn as gyro bias, and the controller would hold
+it (the estimated rate reads zero): ``rate=False`` fuses zero velocity alone.
 """
 
 from __future__ import annotations
@@ -25,7 +30,15 @@ def predict(xn: np.ndarray) -> np.ndarray:
     return np.concatenate((xn[3:6], xn[10:13]))
 
 
-def model(xn: np.ndarray, mean_gyro: np.ndarray, cfg: StationaryConfig) -> Measurement:
+def predict_velocity(xn: np.ndarray) -> np.ndarray:
+    return xn[3:6].copy()
+
+
+def model(xn: np.ndarray, mean_gyro: np.ndarray, cfg: StationaryConfig, rate: bool = True) -> Measurement:
+    if not rate:
+        H = np.zeros((3, NE))
+        H[0:3, 3:6] = np.eye(3)
+        return Measurement(-xn[3:6].copy(), H, np.eye(3) * cfg.vel_noise ** 2)
     H = np.zeros((6, NE))
     H[0:3, 3:6] = np.eye(3)
     H[3:6, 9:12] = np.eye(3)
