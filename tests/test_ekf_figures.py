@@ -50,7 +50,7 @@ def test_complex_gust_with_the_filter_meets_the_issue_figures(gust):
     assert o["rms_error_m"] <= 0.3, o["rms_error_m"]          # true position against the reference
     # nominal flight: the camera is never rejected by the time checks, no flow sample gated out
     assert o["innovation_rejects"]["flow_time"] == 0 and o["innovation_rejects"]["flow"] <= 5
-    assert o["camera_time_fault"] is None
+    assert "camera_time_fault" not in o
 
 
 OUT0, OUT1 = 14.0, 19.0         # s: low-texture ground under the vehicle (east leg, 10-22 s, ~2.5 m/s)

@@ -286,8 +286,9 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         if estimator is not None:
             extra["innovation_rejects"] = innovation_rejects(estimator)
             tc = estimator.status.time_checks
-            extra["camera_time_fault"] = ({"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
-                                           "landing_from_s": core.guidance.fault_t} if tc.fault else None)
+            if tc.fault:       # (only then: the lockstep shell's JSON is the same key for key otherwise)
+                extra["camera_time_fault"] = {"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
+                                              "landing_from_s": core.guidance.fault_t}
     # landed: flew, then came to rest on the ground (a vehicle that never took off did not land)
     left_ground = bool(log.state[:, 2].min() < rest - 0.1)
     landed = {"latched": sc.land_at is not None and core_landed and left_ground}
