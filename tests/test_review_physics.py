@@ -50,6 +50,11 @@ def test_coasting_body_has_ned_acceleration_g(flight, rates):
     omega = np.asarray(rates)
     a_ned = R @ (xdot[7:10] + np.cross(omega, vel_body))
     np.testing.assert_allclose(a_ned, [0.0, 0.0, e.gravity], rtol=0, atol=1e-12)
+    # no roll or pitch moment acts either (no thrust, no flapping, no air-relative velocity): the angular
+    # accelerations are Euler's torque-free terms, p' = (Iyy - Izz) q r / Ixx, q' = (Izz - Ixx) r p / Iyy
+    p, q, r = rates
+    assert xdot[10] == pytest.approx((v.inertia_yy - v.inertia_zz) * q * r / v.inertia_xx, rel=1e-12, abs=1e-15)
+    assert xdot[11] == pytest.approx((v.inertia_zz - v.inertia_xx) * r * p / v.inertia_yy, rel=1e-12, abs=1e-15)
     # the body-axis derivative itself is not g e3 when rotating: what omega x V contributes is there
     assert np.linalg.norm(R @ xdot[7:10] - [0.0, 0.0, e.gravity]) > 0.3
     # and the NED velocity integrated over a short coast agrees (RK4, 1 ms steps, the air moving with it)
