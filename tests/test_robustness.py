@@ -10,9 +10,11 @@ Why the sweep is meaningful (checked here from the trim, not assumed):
 * The trim is a static force/moment balance, so it does not depend on the inertia at all: an inertia error
   acts only on the dynamics (the controller's tau_c = J_nominal alpha gives the wrong angular acceleration).
 
-The full 11-case sweep (``bench/robustness.py``, complex-gust) is ``slow``; the fast test flies hover-steps
-at the two opposite corners: lowest density with the largest inertia (least control authority per unit
-inertia, sluggish) and highest density with the smallest inertia (most authority, highest loop gain).
+The sweep is the shipped grid campaigns (``campaigns/robustness-grid*.toml``, 27 cells: density x roll/pitch
+inertia x yaw inertia) flown by ``bench/robustness.py`` through the campaign engine.  In CI: the 11 cells
+of the old fixed sweep, hover-steps and complex-gust, against the off-nominal targets (``rb.TARGETS``: the
+thesis's nominal figures, over the whole envelope) -- one module fixture, 22 runs on 2 workers; the other
+16 cells of each grid are ``slow``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import pytest
 from autopilot.hover_model import HoverModel
 from sitl import params as P
 from sitl.analysis.trim import trim_hover
+from sitl.campaign import CampaignError, load_campaign
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "robustness.py"
 
@@ -112,7 +115,18 @@ def test_trim_does_not_depend_on_inertia():
 
 # --------------------------------------------------------------------------- the sweep definition
 
-def test_sweep_cases_cover_the_issue_range():
+def test_grid_files_are_the_same_27_cells_of_both_scenarios():
+    camps = [load_campaign(f) for f in rb.GRID_FILES]
+    assert [c.scenario for c in camps] == ["hover-steps", "complex-gust"]
+    for c in camps:
+        assert (c.sampling, c.runs, c.controller, c.feedback, c.vehicle) == (
+            "grid", 27, "nonlinear", "truth", "ingenuity")
+        cells = [rb.case_of(c, c.values(i)) for i in range(27)]
+        assert cells == rb.grid_cases()  # density slowest, then roll/pitch, then yaw
+    assert camps[0].canonical()["dispersions"] == camps[1].canonical()["dispersions"]
+
+
+def test_case_sets_cover_the_issue_range():
     cases = rb.full_cases()
     assert len(cases) == 11 and len(set(cases)) == 11
     grid = {(c.density, c.scale_rp) for c in cases if c.scale_rp == c.scale_yaw}
@@ -122,6 +136,21 @@ def test_sweep_cases_cover_the_issue_range():
     quick = rb.quick_cases()
     assert len(quick) == 5 and set(quick) <= set(cases)
     assert rb.Case(0.0165, 1.0, 1.0) in quick
+    camp = load_campaign(rb.GRID_FILES[1])
+    bench, rest = rb.select(camp, "bench"), rb.select(camp, "rest")
+    assert len(bench) == 11 and len(rest) == 16 and sorted(bench + rest) == list(range(27))
+    assert {rb.case_of(camp, camp.values(i)) for i in bench} == set(cases)
+    with pytest.raises(CampaignError, match="--cases must be one of"):
+        rb.select(camp, "corners")
+
+
+def test_grid_runs_fly_exactly_the_case_overrides():
+    """The campaign's drawn values are the plant overrides the case names (so the plant is off-nominal)."""
+    camp = load_campaign(rb.GRID_FILES[0])
+    for i in range(camp.runs):
+        v = camp.values(i)
+        case = rb.case_of(camp, v)
+        assert sorted(camp.sets(v)) == sorted(case.sets()), case
 
 
 def test_case_sets_scale_the_plant_inertias():
@@ -134,34 +163,100 @@ def test_case_sets_scale_the_plant_inertias():
     assert v.mass == v0.mass and e.gravity == e0.gravity
 
 
+def test_targets_are_the_thesis_figures_and_fail_when_missed():
+    hs, cg = rb.TARGETS["hover-steps"], rb.TARGETS["complex-gust"]
+    assert (hs.max_overshoot_pct, hs.max_settling_s, hs.max_saturation, hs.max_final_m) == (15.0, 8.0, 0.0, 0.02)
+    assert (cg.max_rms_m, cg.max_gust_m, cg.max_final_m, cg.landed) == (0.15, 0.5, 0.1, True)
+    m = {"overshoot_pct.n": 1.0, "overshoot_pct.e": 2.0, "overshoot_pct.d": 0.0, "overshoot_pct.yaw": None,
+         "settling_time_s.n": 7.9, "settling_time_s.e": 3.0, "settling_time_s.d": 2.0,
+         "settling_time_s.yaw": 2.0, "final_error_m": 0.01, "saturation_fraction": 0.0}
+    ok = {"stable": True, "error": None, "metrics": m}
+    assert rb.target_failures(ok, "hover-steps") == []
+    late = dict(ok, metrics=dict(m, **{"settling_time_s.n": 8.54}))  # issue 6: 8.54 s at a corner
+    assert rb.target_failures(late, "hover-steps") == ["settling_time_s 8.54 (n) > 8.0 s"]
+    never = dict(ok, metrics=dict(m, **{"settling_time_s.yaw": math.inf}))
+    assert rb.target_failures(never, "hover-steps") == ["settling_time_s inf (yaw) > 8.0 s"]
+    big = dict(ok, metrics=dict(m, **{"overshoot_pct.e": 15.5, "saturation_fraction": 0.01}))
+    assert rb.target_failures(big, "hover-steps") == ["overshoot_pct 15.5 (e) > 15.0 %",
+                                                      "saturation_fraction 0.01 > 0.0"]
+    bad = {"stable": False, "error": "unstable: tilt 61 deg", "metrics": m}
+    assert rb.target_failures(bad, "hover-steps") == ["unstable: tilt 61 deg"]
+    g = {"rms_error_m": 0.1, "max_error_gust_m": 0.6, "final_error_m": 0.0, "landed": True}
+    gust = {"stable": True, "error": None, "metrics": g}
+    assert rb.target_failures(gust, "complex-gust") == ["max_error_gust_m 0.6 > 0.5"]
+    assert rb.target_failures(dict(gust, metrics=dict(g, max_error_gust_m=0.2, landed=False)),
+                              "complex-gust") == ["did not land"]
+    assert rb.target_failures(dict(gust, metrics={}), "complex-gust") == [
+        "rms_error_m None > 0.15", "max_error_gust_m None > 0.5", "final_error_m None > 0.1", "did not land"]
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    assert rb.main(["--workers", "0"]) == 2
+    assert capsys.readouterr().err == "error: --workers must be >= 1, got 0\n"
+    other = tmp_path / "hover.toml"
+    other.write_text('scenario = "hover-steps"\nruns = 3\n[dispersions]\n'
+                     'air_density = { dist = "uniform", low = 0.0145, high = 0.0185 }\n')
+    assert rb.main([str(other), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "not the robustness grid" in err
+    assert rb.main([str(tmp_path / "none.toml")]) == 2
+    assert "cannot read the campaign file" in capsys.readouterr().err
+
+
 # --------------------------------------------------------------------------- closed loop
 
-FAST_CORNERS = [rb.Case(0.0145, 1.2, 1.2), rb.Case(0.0185, 0.8, 0.8)]
+def _check_against_targets(results, cells):
+    assert [r["case"] for r in results] == sorted(cells, key=rb.grid_cases().index)
+    for r in results:
+        assert r["error"] is None and r["stable"], (r["case"].label, r["error"])
+        assert r["target_failures"] == [], (r["scenario"], r["case"].label, r["target_failures"])
 
 
-@pytest.mark.parametrize("case", FAST_CORNERS, ids=lambda c: c.label.replace(" ", "_"))
-def test_nonlinear_hover_steps_at_corner(case):
-    res = rb.run_case(case, "hover-steps", "nonlinear")
-    assert res["stable"], res.get("reason")
-    assert res["overrides"]["air_density"] == case.density  # the plant really was off-nominal
-    for ax in ("n", "e", "d"):
-        assert res["overshoot_pct"][ax] is not None and res["overshoot_pct"][ax] <= 15.0, res["overshoot_pct"]
-    for ax in ("n", "e", "d", "yaw"):
-        ts = res["settling_time_s"][ax]
-        assert ts is not None and math.isfinite(ts), res["settling_time_s"]
-    assert res["saturation_fraction"] == 0.0
-    # settled within the 2 % band of the last 1 m / 10 deg move: the integrators took up the wrong
-    # feed-forward collective
-    assert res["final_error_m"] < 0.02
+@pytest.fixture(scope="module")
+def sweep():
+    """The 11 bench cells of both grids, nonlinear controller, through the campaign engine (2 workers)."""
+    return rb.sweep(which="bench", workers=2)
+
+
+@pytest.mark.parametrize("scenario", ["hover-steps", "complex-gust"])
+def test_bench_cells_meet_the_off_nominal_targets(sweep, scenario):
+    results = sweep[scenario]
+    assert len(results) == 11 and {r["scenario"] for r in results} == {scenario}
+    _check_against_targets(results, rb.full_cases())
+    k, n, worst = rb.summary(results)
+    assert k == n == 11 and worst is not None
+
+
+def test_sweep_sees_the_density_and_inertia_errors(sweep):
+    """Off-nominal is not free: at the thin end the feed-forward collective is a degree short and the heave
+    integrator must take it up, so heave settles later than at nominal density; a larger inertia (the same
+    torque, less angular acceleration: tau_c = J_nominal alpha) slows the yaw step (measured: 2.53 s at
+    x0.8, 3.15 s with a 0.7 % overshoot at x1.2) and tilts the vehicle further in the moves."""
+    by = {r["case"]: r["metrics"] for r in sweep["hover-steps"]}
+    lo, nom = by[rb.Case(0.0145, 1.0, 1.0)], by[rb.Case(0.0165, 1.0, 1.0)]
+    assert lo["settling_time_s.d"] > nom["settling_time_s.d"] + 1.0
+    light, heavy = by[rb.Case(0.0165, 0.8, 0.8)], by[rb.Case(0.0165, 1.2, 1.2)]
+    assert heavy["settling_time_s.yaw"] > light["settling_time_s.yaw"] + 0.3
+    assert heavy["max_tilt_deg"] > light["max_tilt_deg"] + 0.3
+    gust = {r["case"]: r["metrics"] for r in sweep["complex-gust"]}
+    assert len({m["rms_error_m"] for m in gust.values()}) == 11  # every cell flies a different plant
+
+
+def test_bench_cli_prints_the_sweep_lines(sweep, tmp_path, capsys, monkeypatch):
+    """The bench's report, on the fixture's results (no second flight)."""
+    monkeypatch.setattr(rb, "sweep", lambda *a, **k: sweep)
+    assert rb.main(["--quiet"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[-3:-1] == ["robustness_stable 22/22", "robustness_targets 22/22"]
+    assert out[-1].startswith("robustness_worst_rms ") and "complex-gust" in out[-1]
+    assert any(line.startswith("robustness_worst_settling_s ") for line in out)
 
 
 @pytest.mark.slow
-def test_full_sweep_complex_gust_nonlinear_all_stable():
-    results = rb.sweep(rb.full_cases(), "complex-gust", "nonlinear")
-    k, n, worst = rb.summary(results)
-    bad = [(r["case"].label, r.get("reason")) for r in results if not r["stable"]]
-    assert k == n == 11, bad
-    for r in results:
-        assert r["landed"] is True, r["case"].label
-        assert math.isfinite(r["rms_error_m"]) and math.isfinite(r["max_error_gust_m"])
-    assert worst is not None
+@pytest.mark.parametrize("scenario", ["hover-steps", "complex-gust"])
+def test_rest_of_the_grid_meets_the_off_nominal_targets(scenario):
+    """The 16 cells of each grid not in CI (mixed inertia scales at the density extremes, ...)."""
+    files = [f for f in rb.GRID_FILES if load_campaign(f).scenario == scenario]
+    results = rb.sweep(files, which="rest", workers=2)[scenario]
+    rest = [c for c in rb.grid_cases() if c not in set(rb.full_cases())]
+    _check_against_targets(results, rest)

@@ -9,7 +9,7 @@ from pathlib import Path
 from .execute import Engine
 from .progress import Progress
 from .results import ResultsDir, is_failure, summarize, target_report
-from .spec import Campaign
+from .spec import Campaign, CampaignError
 from .worker import RunJob
 
 
@@ -30,23 +30,30 @@ def public_run(rec: dict) -> dict:
 
 def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = None,
                  scheduler: str | None = None, progress: bool = True, plots: bool = True,
-                 engine: Engine | None = None) -> dict:
+                 engine: Engine | None = None, indices=None) -> dict:
     """Fly ``campaign`` into ``out_dir`` (resuming what is there) and return the result::
 
         {"runs": [{index, seed, values, metrics, stable, error}], "summary": {metric: {p50, p95, max}},
          "failures": int, "resumed": int, "wall_time_s": float}
 
     plus, under ``"_info"``, the paths written, the engine and the target report (not part of --json).
-    ``KeyboardInterrupt`` leaves every finished run on disk (the table and summary are written too).
+    ``indices``: fly (and report) only these runs of the campaign (default: all); the others are left for
+    a later call on the same directory.  ``KeyboardInterrupt`` leaves every finished run on disk (the table
+    and summary are written too).
     """
     t0 = time.monotonic()
     eng = engine or Engine.choose(workers, scheduler)
+    wanted = range(campaign.runs) if indices is None else sorted(set(indices))
+    for i in wanted:
+        if not 0 <= i < campaign.runs:
+            raise CampaignError(f"run index {i} is outside the campaign's {campaign.runs} runs")
     store = ResultsDir(out_dir, campaign)
     store.prepare()
-    done = store.finished()
+    want = set(wanted)
+    done = {i: r for i, r in store.finished().items() if i in want}
     resumed = len(done)
-    todo = [i for i in range(campaign.runs) if i not in done]
-    bar = Progress(campaign.runs, len(done), sum(is_failure(r) for r in done.values()), enabled=progress,
+    todo = [i for i in wanted if i not in done]
+    bar = Progress(len(wanted), len(done), sum(is_failure(r) for r in done.values()), enabled=progress,
                    show=False)
     records = dict(done)
     interrupted = False
@@ -81,7 +88,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
 
         paths["plots"] = plot_campaign(campaign, ordered, store)
     if interrupted:
-        raise KeyboardInterrupt(f"{len(ordered)}/{campaign.runs} runs done and stored in {store.root}")
+        raise KeyboardInterrupt(f"{len(ordered)}/{len(wanted)} runs done and stored in {store.root}")
     return {"runs": [public_run(r) for r in ordered], "summary": summary, "failures": failures,
             "resumed": resumed, "wall_time_s": wall,
             "_info": {"paths": paths, "engine": eng.describe(), "targets": body["targets"],

@@ -62,6 +62,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10 needs the tomli ba
 DRAW_TAG = 0xD15B  # separates the draws' streams from the simulation's own default_rng(seed)
 NORMAL_SIGMAS = 6.0  # a normal must stay in range over mean +- this many std
 SEED_MAX = 2**63 - 1
+RUNS_MAX = 1_000_000  # a run index is 4+ digits of a file name; a million runs is days of a large cluster
 
 DISTRIBUTIONS = {  # name -> (required keys, optional keys)
     "uniform": (("low", "high"), ()),
@@ -440,8 +441,8 @@ def parse_campaign(text: str, path: str = "<campaign>") -> Campaign:
             raise w.error("runs", f"the grid has {size} combinations; omit runs or set runs = {size}", "runs")
     if runs is None:
         raise CampaignError(f"{path}: runs: missing (the number of runs, an integer >= 1)")
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise w.error("runs", f"expected an integer >= 1, got {runs!r}", "runs")
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= RUNS_MAX:
+        raise w.error("runs", f"expected an integer in [1, {RUNS_MAX}], got {runs!r}", "runs")
 
     camp = Campaign(scenario, controller, feedback, vehicle, runs, seed, sampling, description, tuple(fixed),
                     tuple(disps), tuple((d.name, float(nominal[d.name])) for d in disps), path)
