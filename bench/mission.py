@@ -79,19 +79,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python bench/mission.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--mission", default=str(MISSION), help="mission file (default missions/five.plan)")
     ap.add_argument("--repeat", type=int, default=3, help="flights (the median is reported; default 3)")
-    ap.add_argument("--instance", type=int, default=60, help="SITL instance (ports 4560+N, 14550+10N)")
+    ap.add_argument("--instance", type=int, default=60, help="first SITL instance (flight k uses N+k: ports "
+                    "4560+N+k, 14550+10(N+k))")
     ap.add_argument("--feedback", default="truth", choices=("truth", "ekf"))
     ap.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit per flight, s")
     args = ap.parse_args(argv)
-    if args.repeat < 1 or not 0 <= args.instance <= 254 or not Path(args.mission).is_file():
-        print("error: bench/mission.py: --repeat >= 1, --instance 0..254 and an existing --mission", file=sys.stderr)
+    if args.repeat < 1 or not 0 <= args.instance <= 255 - args.repeat or not Path(args.mission).is_file():
+        print("error: bench/mission.py: --repeat >= 1, --instance 0..(255 - repeat) and an existing --mission",
+              file=sys.stderr)
         return 2
     load0 = os.getloadavg()[0]
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench-mission-") as d:
         for k in range(args.repeat):
             ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            r = fly_once(Path(args.mission), args.instance, args.feedback, Path(d), args.timeout)
+            # a fresh instance (ports) per flight: the last one's sockets may still be closing
+            r = fly_once(Path(args.mission), args.instance + k, args.feedback, Path(d), args.timeout)
             ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             r["cpu_s"] = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
             r["rtf"] = r["flight_time_s"] / r["wall_s"]
