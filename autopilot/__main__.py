@@ -127,6 +127,20 @@ def make_store(args, gains):
     return store
 
 
+def gain_overrides_to_store(store, items: list[str]) -> None:
+    """``--gain LOOP.FIELD=VALUE`` wins over the parameter file: the table shows (and a later save keeps) the
+    values the controller flies (not written to the file now)."""
+    for item in items:
+        name, text = (x.strip() for x in item.split("=", 1))
+        path = tuple(name.split("."))
+        for pname in store.names():
+            spec = store.spec(pname)
+            if spec.component == "gains" and spec.path == path:
+                ch = store.set(pname, float(text), save=False)
+                if not ch.ok:
+                    raise AutopilotError(f"--gain {item}: {ch.reason}")
+
+
 def make_gcs(address: str, core, instance: int, home, store, rebuild_controller):
     """The GCS endpoint and the navigator it commands (issue 8), every parameter owner bound to ``store``:
     the navigator (``nav``, in force at once), the controller gains (``gains``: a new controller while
@@ -188,7 +202,8 @@ def run(args) -> int:
     store = None
     if args.gcs:
         store = make_store(args, gains)
-        gains = store.instance("gains")            # the parameter file's gains (--gain applied under it)
+        gains = override_gains(store.instance("gains"), args.gain)    # the command line over the file
+        gain_overrides_to_store(store, args.gain)
     ctrl = make_controller(args.controller, model, gains)
     traj = land_at = None
     if args.trajectory:

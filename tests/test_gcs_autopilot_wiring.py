@@ -92,3 +92,35 @@ def test_bad_gcs_input_is_a_one_line_error_exit_2(tmp_path, capsys, extra, words
     assert code == 2, err
     assert len(err) == 1 and err[0].startswith("error: "), err
     assert words.lower() in err[0].lower(), err[0]
+
+
+def test_command_line_gain_wins_over_the_file(tmp_path):
+    from autopilot.__main__ import gain_overrides_to_store
+    from autopilot.control.gains import override_gains
+
+    (tmp_path / "params.parm").write_text("NL_RATE_RP_KP,0.5\nNL_RATE_RP_KI,0.05\n")
+    store = make_store(_args(tmp_path), default_gains("nonlinear", "ingenuity"))
+    gains = override_gains(store.instance("gains"), ["rate_rp.kp=0.8"])
+    gain_overrides_to_store(store, ["rate_rp.kp=0.8"])
+    assert gains.rate_rp.kp == 0.8 and gains.rate_rp.ki == 0.05          # flag over file, file over default
+    assert store.get("NL_RATE_RP_KP") == 0.8 and store.instance("gains") == gains
+    assert "NL_RATE_RP_KP,0.5" in (tmp_path / "params.parm").read_text()  # the file is not rewritten by a flag
+
+
+def test_main_builds_everything_then_waits_for_the_simulator(tmp_path, capsys):
+    """The whole start-up of ``python -m autopilot --gcs ... --gain ... --log DIR`` (store, file, controller,
+    estimator, navigator, endpoint) runs; with no simulator it ends with the link error (exit 1)."""
+    import signal
+
+    from autopilot.__main__ import main
+
+    (tmp_path / "params.parm").write_text("WPNAV_SPEED,1.5\n")
+    old = signal.getsignal(signal.SIGTERM)
+    try:
+        code = main(["--instance", "49", "--connect-timeout", "0.5", "--gcs", "udpin:127.0.0.1:0", "--feedback",
+                     "ekf", "--gain", "rate_rp.kp=0.8", "--log", str(tmp_path)])
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "(1 values loaded)" in err and "error: autopilot: no simulator" in err and "Traceback" not in err
