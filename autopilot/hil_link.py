@@ -60,6 +60,8 @@ def _configure(sock: socket.socket) -> None:
 
 
 class HilLink:
+    LINGER_S = 1.0       # wall s a closing autopilot waits for the simulator to close its side
+
     def __init__(self, host: str = "127.0.0.1", port: int = 4560, sysid: int = 1, compid: int = 1,
                  connect_timeout_s: float = 20.0, link_timeout_s: float = 5.0, estimate_every: int = 10):
         self.host, self.port = host, port
@@ -77,10 +79,15 @@ class HilLink:
         self._truth: TruthSample | None = None
         self._frames: list = []
         self._timeout = link_timeout_s
+        self._cpu0 = self._cpu_last = 0.0
+        self.lost = False            # the link was lost (no graceful close then)
 
     @property
     def stats(self) -> dict:
-        return {**self.parser.stats, **self.counts, "ticks": self.n_ticks}
+        """Counters, ticks, and ``cpu_s``: this process's CPU time from the first tick to the last one."""
+        end = self._cpu_last or time.process_time()
+        return {**self.parser.stats, **self.counts, "ticks": self.n_ticks,
+                "cpu_s": end - self._cpu0 if self.n_ticks else 0.0}
 
     # ---- connection
     def connect(self) -> None:
@@ -116,6 +123,16 @@ class HilLink:
             try:
                 M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_POWEROFF)
                 self.sock.sendall(self.writer.take())
+                if self.lost:
+                    raise OSError("no graceful close on a lost link")
+                # graceful close: FIN, then read what the simulator still sends until it closes (bounded), so
+                # that unread ticks do not turn the close into a reset that could overtake the heartbeat
+                self.sock.shutdown(socket.SHUT_WR)
+                end = time.monotonic() + self.LINGER_S
+                while (left := end - time.monotonic()) > 0:
+                    self.sock.settimeout(left)
+                    if not self.sock.recv(65536):
+                        break
             except OSError:
                 pass
         try:
@@ -129,9 +146,39 @@ class HilLink:
         try:
             self.sock.sendall(data)
         except (BrokenPipeError, ConnectionResetError) as exc:
-            raise LinkLost(f"simulator closed the link without ending the run ({exc.strerror})") from None
+            if self._said_goodbye():     # it ended the run and closed while our answer was on its way
+                self.peer_ended = True
+                raise LinkLost("the simulator ended the run") from None
+            raise self._lost(f"simulator closed the link without ending the run ({exc.strerror})") from None
         except OSError as exc:
-            raise LinkLost(f"simulator link lost while sending ({exc})") from None
+            raise self._lost(f"simulator link lost while sending ({exc})") from None
+
+    def _lost(self, why: str) -> LinkLost:
+        self.lost = True
+        return LinkLost(why)
+
+    def _said_goodbye(self) -> bool:
+        """Whether the frames not yet handled, or the bytes still readable, hold the simulator's end-of-run
+        HEARTBEAT (MAV_STATE_POWEROFF)."""
+        if self.peer_ended:
+            return True
+        frames = list(self._frames)
+        try:
+            self.sock.setblocking(False)
+            while True:
+                data = self.sock.recv(65536)
+                if not data:
+                    break
+                frames += self.parser.feed(data)
+        except OSError:
+            pass
+        for fr in frames:
+            try:
+                if fr.msgid == M.HEARTBEAT.msgid and M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
+                    return True
+            except Exception:
+                pass
+        return False
 
     # ---- per tick
     def recv_tick(self) -> Tick:
@@ -147,18 +194,19 @@ class HilLink:
                         self.sock.settimeout(self._timeout)
                     return tick
             if self.peer_ended:
+                self._cpu_last = time.process_time()
                 raise LinkLost("the simulator ended the run")
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
-                raise LinkLost(f"simulator silent for {self._timeout:g} s (link lost)") from None
+                raise self._lost(f"simulator silent for {self._timeout:g} s (link lost)") from None
             except ConnectionResetError:
-                raise LinkLost("simulator closed the link without ending the run (connection reset)") from None
+                raise self._lost("simulator closed the link without ending the run (connection reset)") from None
             except OSError as exc:
-                raise LinkLost(f"simulator link lost ({exc})") from None
+                raise self._lost(f"simulator link lost ({exc})") from None
             if not data:
                 extra = f", {self.parser.pending()} bytes of a truncated message dropped" if self.parser.pending() else ""
-                raise LinkLost(f"simulator closed the link without ending the run{extra}")
+                raise self._lost(f"simulator closed the link without ending the run{extra}")
             self._frames = self.parser.feed(data)
 
     def _handle(self, fr: M.Frame) -> Tick | None:
@@ -178,6 +226,8 @@ class HilLink:
                     self._pending.clear()
                     return None
                 self.last_t_us = t_us
+                if not self.n_ticks:
+                    self._cpu0 = time.process_time()
                 self.n_ticks += 1
                 samples = [imu]
                 samples.extend(self._pending)

@@ -75,6 +75,8 @@ class PeerLost(RuntimeError):
 class SimLink:
     """TCP server for one autopilot; one ``send_tick`` and one ``recv_command`` per control tick."""
 
+    LINGER_S = 1.0       # wall s the simulator waits, at the end of a run, for the autopilot to close its side
+
     def __init__(self, port: int, accept_timeout_s: float = 30.0, link_timeout_s: float = 5.0,
                  home=JEZERO_HOME, radius_m: float = MARS_RADIUS_M):
         self.port = port
@@ -163,6 +165,14 @@ class SimLink:
         try:
             M.add_heartbeat(self.writer, M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, M.MAV_STATE_POWEROFF)
             self.sock.sendall(self.writer.take())
+            # graceful close: read what the autopilot still sends until it has closed its side (bounded), then
+            # close: an unread answer would turn the close into a reset that could overtake the heartbeat,
+            # and letting the autopilot close first leaves no TIME_WAIT on the simulator's port
+            end = time.monotonic() + self.LINGER_S
+            while (left := end - time.monotonic()) > 0:
+                self.sock.settimeout(left)
+                if not self.sock.recv(65536):
+                    break
         except OSError:
             pass
 
@@ -170,9 +180,32 @@ class SimLink:
         try:
             self.sock.sendall(data)
         except (BrokenPipeError, ConnectionResetError) as exc:
+            if self._said_goodbye():     # it ended the run and closed while tick k+1 was on its way
+                raise PeerEnded() from None
             raise PeerLost(f"autopilot closed the link without ending the run ({exc.strerror})") from None
         except OSError as exc:
             raise PeerLost(f"autopilot link lost while sending ({exc})") from None
+
+    def _said_goodbye(self) -> bool:
+        """Whether the frames not yet handled, or the bytes still readable, hold the autopilot's end-of-run
+        HEARTBEAT (MAV_STATE_POWEROFF)."""
+        frames = list(self._frames)
+        try:
+            self.sock.setblocking(False)
+            while True:
+                data = self.sock.recv(65536)
+                if not data:
+                    break
+                frames += self.parser.feed(data)
+        except OSError:
+            pass
+        for fr in frames:
+            try:
+                if fr.msgid == M.HEARTBEAT.msgid and M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
+                    return True
+            except Exception:
+                pass
+        return False
 
     def recv_command(self, t_us: int):
         """-> (controls[16], armed, setpoint (n, e, d, yaw) or None) answering tick ``t_us``.  Bounded."""
@@ -343,6 +376,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     tlog = None
     status, why = 0, ""
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     recorded = -1                            # the last tick whose command arrived
     try:
         print(f"sitl: instance {cfg.instance}: waiting for the autopilot on tcp:127.0.0.1:{port}", file=out,
@@ -356,6 +390,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         side.start(x0, duration, keep=keep)
         speedup = cfg.speedup
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         ticks_per_s = 1_000_000 // CONTROL_PERIOD_US
         # pipelined lockstep: tick k+1's sensors depend on x_{k+1}, i.e. on the commands up to k-1 only, so they
         # go out before command k is awaited; the autopilot finds them waiting when it has answered tick k, and
@@ -405,8 +440,9 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
             tlog.close()
         side.forget_after(recorded)        # ticks observed but never answered are not part of the flight
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0         # this process's CPU over the flight (for bench/realtime.py)
     sim = max(side.k, 0) * CONTROL_PERIOD_US * 1e-6
-    summary = {"sim_time_s": sim, "wall_time_s": wall, "rtf": sim / wall if wall > 0 else None,
+    summary = {"sim_time_s": sim, "wall_time_s": wall, "cpu_s": cpu, "rtf": sim / wall if wall > 0 else None,
                "ticks": side.k + 1, "link": link.stats, "stable": side.stable, "reason": side.reason or None}
     if cfg.record and side.k >= 0:
         log = side.finish()

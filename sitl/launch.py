@@ -195,9 +195,12 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
                     est=est, stable=bool(pl["stable"]), reason=str(pl["reason"]),
                     wall_time_s=float(pl["wall_time_s"]))
     ap_extra = json.loads(str(apr["extra"]))
-    extra = {"link": {"sitl": summary["link"], "autopilot": ap_extra.get("link")}, "instance": inst}
-    if "innovation_rejects" in ap_extra:
-        extra["innovation_rejects"] = ap_extra["innovation_rejects"]
+    extra = {"link": {"sitl": summary["link"], "autopilot": ap_extra.get("link"),
+                      "cpu_s": {"sitl": summary.get("cpu_s"), "autopilot": (ap_extra.get("link") or {}).get("cpu_s")}},
+             "instance": inst}
+    for key in ("innovation_rejects", "camera_time_fault"):     # the estimator's figures, as the autopilot saw them
+        if key in ap_extra:
+            extra[key] = ap_extra[key]
     return log, bool(apr["landed"]), extra
 
 
