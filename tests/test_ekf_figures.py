@@ -28,14 +28,12 @@ EST_KEYS = ("est_pos_err_max_m", "est_pos_drift_pct", "est_vel_rms_mps", "est_at
 
 @pytest.fixture(scope="module")
 def gust():
-    # a 66 s flight (70 s wall on a loaded 2-core host): slow; the outage flight below checks the
-    # estimate figures on its first, camera-nominal part in CI
+    # a 66 s flight: ~15 s of CPU (70 s wall on a heavily loaded 2-core host)
     out = run_scenario("complex-gust", controller="nonlinear", seed=0, feedback="ekf")
     out.pop("_log")
     return out
 
 
-@pytest.mark.slow
 def test_complex_gust_with_the_filter_meets_the_issue_figures(gust):
     o = gust
     json.dumps(o)                                   # the JSON the CLI prints
@@ -91,8 +89,8 @@ def test_camera_outage_flags_go_bad_and_come_back_with_a_bounded_error(outage):
 
 
 def test_estimate_figures_in_flight_before_the_outage(outage):
-    """CI's representative of the figures test: the same flight (complex-gust, seed 0) over take-off,
-    climb and the start of the east leg, camera nominal: the issue's estimate targets hold."""
+    """The outage flight (complex-gust, seed 0) before the outage -- take-off, climb, start of the east
+    leg, camera nominal: the issue's estimate targets hold there too."""
     f = outage
     w = f.window(2.0, OUT0)
     ve = f.est_vel_err()
