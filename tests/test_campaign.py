@@ -80,7 +80,11 @@ def test_issue_example_parses_with_nominals_from_preset_and_scenario():
     (('"nonlinear"', '"pid"'), 2, "'pid' is not one of"),
     (('"complex-gust"', '"hover"'), 1, "'hover' is not one of"),
     (("relative = true", "relative = 1"), 9, "expected true or false"),
-    (("runs = 200", "runs = 0"), 5, "expected an integer >= 1"),
+    (("runs = 200", "runs = 0"), 5, "expected an integer in [1, 1000000], got 0"),
+    (("runs = 200", "runs = 2000000"), 5, "expected an integer in [1, 1000000], got 2000000"),
+    (("runs = 200", "runs = 2.5"), 5, "expected an integer in [1, 1000000], got 2.5"),
+    (("[dispersions]", "[dispersion]"), 7, "dispersion: unknown key"),
+    (("inertia_xx = { dist", "inertia_xx = { dist = 3, dst"), 9, "unknown distribution 3"),
 ])
 def test_bad_campaign_is_one_line_naming_line_and_key_exit_2(tmp_path, capsys, edit, line, fragment):
     path = write(tmp_path, ISSUE_EXAMPLE.replace(*edit))
@@ -263,6 +267,17 @@ def test_results_csv_has_a_row_per_run_with_values_metrics_stable_error(failing)
             assert row["rms_error_m"] == ""
 
 
+def test_results_csv_reads_as_is_in_pandas_when_installed(failing):
+    """pandas is not a dependency (the csv-module test above is the one that always runs); where it is
+    installed, read_csv with no options gives numeric columns, inf as a float and booleans as bool."""
+    pd = pytest.importorskip("pandas")
+    _, out, res = failing
+    df = pd.read_csv(out / "results.csv")
+    assert list(df["index"]) == [0, 1, 2, 3] and df["seed"].dtype.kind == "i"
+    assert df["stable"].dtype == bool and df["collective_min"].dtype.kind == "f"
+    assert df["settling_time_s.n"].dtype.kind == "f"
+
+
 def test_resume_skips_finished_runs_and_reflies_missing_ones(failing, tmp_path):
     path, out, res = failing
     import shutil
@@ -280,6 +295,41 @@ def test_resume_skips_finished_runs_and_reflies_missing_ones(failing, tmp_path):
     other = write(tmp_path, FAILING.replace("seed = 5", "seed = 6"), "other.toml")
     with pytest.raises(CampaignError, match="different campaign"):
         run_campaign(load_campaign(other), d, workers=1, progress=False)
+
+
+def test_interrupted_campaign_keeps_every_finished_run_and_resumes(tmp_path):
+    """SIGINT (Ctrl-C) mid-campaign: exit 130 with one line, the finished runs on disk with the table, and
+    the same command resumes from them."""
+    import signal
+    import time
+
+    text = ('scenario = "hover-steps"\nruns = 4\nseed = 3\n[dispersions]\n'
+            'air_density = { dist = "uniform", low = 0.0145, high = 0.0185 }\n')
+    path, out = write(tmp_path, text), tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "sitl.campaign", path, "--workers", "1", "--out", str(out),
+                          "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not (out / "runs" / "0000.json").exists():
+            assert p.poll() is None and time.monotonic() - t0 < 600, "no run finished"
+            time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("campaign [")]
+    assert len(lines) == 1 and lines[0].startswith("interrupted: ") and "resume" in lines[0], err
+    done = sorted(int(f.stem) for f in (out / "runs").glob("*.json"))
+    assert 1 <= len(done) < 4 and done == list(range(len(done)))  # one worker: in index order
+    with open(out / "results.csv", newline="") as fh:
+        assert [int(r["index"]) for r in csv.DictReader(fh)] == done
+    again = run_campaign(load_campaign(path), out, workers=1, progress=False, plots=False, indices=done)
+    assert again["resumed"] == len(done) and [r["index"] for r in again["runs"]] == done
+    assert all(r["stable"] and r["error"] is None for r in again["runs"])
+    with pytest.raises(CampaignError, match="run index 4 is outside"):
+        run_campaign(load_campaign(path), out, workers=1, progress=False, indices=[4])
 
 
 def test_cli_json_shape_quiet_stderr_and_strict(failing, capsys):
