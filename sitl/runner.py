@@ -162,9 +162,11 @@ class PlantSide:
                                            2 * vehicle.cyclic_max, 2 * vehicle.cyclic_max,
                                            vehicle.collective_max - vehicle.collective_min])
         self.k = -1
+        self.stable, self.reason = True, ""      # a run that never started (no autopilot) ended "stable"
         self._chk = np.zeros(3)
         self._nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
         self._w = None
+        self.want_truth = True      # False: observe() returns truth None (an in-process core on its estimate)
 
     RING = 1024   # ticks kept with keep=False (> the chatter window)
 
@@ -243,7 +245,7 @@ class PlantSide:
         self.W[i] = w                               # physics step's
         self.n = min(k + 1, len(self.T)) if self.ring else k + 1
         samples = self.sensors.sample(k, t_us, x, self.plant, w) if self.sensors is not None else ()
-        return t_us, samples, truth_sample(t_us, x)
+        return t_us, samples, (truth_sample(t_us, x) if self.want_truth else None)
 
     def advance(self) -> None:
         """Physics x_k -> x_{k+1} with the command held since t_k.  A plant failure ends the run after tick k
@@ -378,18 +380,20 @@ class InProcessRunner:
         if on_ground is None:
             on_ground = side.on_ground0
         observe, advance, command_u, record, step = side.observe, side.advance, side.command_u, side.record, core.step
+        side.want_truth = True
         t_us, samples, truth = observe()
         pos, yaw = initial_condition(truth)
         core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
+        side.want_truth = core.feedback == "truth"     # the filter never sees the truth: skip making it
         while True:
             out = step(t_us, samples, truth)
             rec = core.record
-            sp, st = rec.setpoint, rec.state
+            sp, st, sat = rec.setpoint, rec.state, out.saturated
             advance()
             command_u(out.u, out.armed)
             if not record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
                           None if st is None else (st.position, st.velocity, st.quaternion),
-                          bool(out.saturated.any())):
+                          bool(sat[0] or sat[1] or sat[2] or sat[3])):
                 break
             t_us, samples, truth = observe()
         return side.finish()
