@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
-import control
+if TYPE_CHECKING:                 # python-control takes seconds to import: the flight code never needs it,
+    import control  # only the design-time transfer functions below (imported there)
 
 __all__ = ["PIDGains", "PIDState", "PID"]
 
@@ -120,6 +122,8 @@ class PIDGains:
         """1x2 transfer function [C_r(s), -C(s)] from inputs (r, y) to u."""
         cr = self.setpoint_transfer_function()
         cy = -self.transfer_function()
+        import control
+
         return control.tf(
             [[cr.num[0][0], cy.num[0][0]]],
             [[cr.den[0][0], cy.den[0][0]]],
@@ -134,6 +138,8 @@ class PIDGains:
         """
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be positive and finite, got {dt!r}")
+        import control
+
         c = control.tf([self.kp], [1.0], dt)
         if self.ki != 0.0:
             c = c + control.tf([self.ki * dt / 2.0, self.ki * dt / 2.0], [1.0, -1.0], dt)
@@ -156,6 +162,8 @@ def _pid_tf(kp: float, ki: float, kd: float, tau: float) -> control.TransferFunc
         num, den = [kp], [1.0]
     if den[0] == 0.0:  # tau == 0 with a D term: drop the leading zero (improper kd*s)
         den = den[1:]
+    import control
+
     return control.tf(num, den)
 
 
