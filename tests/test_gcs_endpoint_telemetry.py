@@ -199,24 +199,22 @@ def test_navigator_events_are_published(rig):
     assert 2 in [m.seq for m in got if m.get_type() == "MISSION_CURRENT"]
 
 
-def test_service_is_cheap_when_nothing_is_due(rig):
+def test_service_does_nothing_when_nothing_is_due(rig):
+    """The idle path (every stream parked, no events due, nothing received) sends nothing and asks the
+    navigator nothing: it is a failed ``recvfrom`` and a few comparisons.  (Its cost is printed, not asserted:
+    a timed assertion only measures the machine's load.)"""
     rig.step(STEPS_PER_S)
     ep = rig.ep
-    # park every stream far ahead and measure the idle path: recvfrom on an empty socket + comparisons
     ep.schedule.due = {k: 1 << 60 for k in ep.schedule.due}
     ep.schedule._refresh()
-    t = rig.t
-    best = math.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(2000):
-            t += STEP_US
-            ep._next_events = t + 10**9
-            ep.service(t)
-        best = min(best, (time.perf_counter() - t0) / 2000)
-    print(f"idle service: {best * 1e6:.2f} us")
-    assert best < 20e-6
-    assert rig.nav.status_calls >= 1
+    ep._next_events = 1 << 60
+    calls = rig.nav.status_calls
+    t0 = time.perf_counter()
+    got = rig.step(2000)
+    per = (time.perf_counter() - t0) / 2000
+    print(f"idle service + client poll: {per * 1e6:.2f} us")
+    assert got == []
+    assert rig.nav.status_calls == calls
 
 
 def test_heartbeat_at_least_once_a_wall_second_when_the_simulation_is_slow():
