@@ -58,11 +58,10 @@ def test_every_stream_at_its_default_rate_of_simulation_time(rig):
 
 
 def test_rates_follow_simulation_time_not_wall_time(rig):
-    t0 = time.monotonic()
+    w0 = rig.clock.t
     c = rates(rig, 2.0)
-    wall = time.monotonic() - t0
-    assert abs(c["ATTITUDE"] - 20) <= 1
-    assert wall < 1.5      # 2 s of simulation took less than that in wall time, yet 20 ATTITUDE came
+    assert rig.clock.t == w0              # the endpoint's wall clock (fake) did not move at all ...
+    assert abs(c["ATTITUDE"] - 20) <= 1   # ... yet 2 s of simulation brought 20 ATTITUDE (10 Hz)
 
 
 def test_stream_contents_follow_the_status(rig):
