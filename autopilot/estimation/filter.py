@@ -17,12 +17,15 @@ Timing (after PX4 EKF2):
 
 Samples that arrive too late for the horizon (older than the filter state) are counted as invalid.
 
-Update algebra: filterpy's ``ExtendedKalmanFilter`` holds the 15x15 covariance and runs ``predict`` and
-``update`` (Joseph form) on the error state, which is zero before each update; the update's error estimate
-is injected into the nominal state multiplicatively (``kernels.inject``) and the covariance reset.  Gating
-(per-axis sigma test) is computed first from the same ``H P H^T + R``.  Measured on this machine: filterpy
-update 25-35 us, predict 8 us; numba IMU step ~1 us.  That is inside the 40 us/IMU-sample budget
-(``bench/ekf.py``), so filterpy keeps the algebra.
+Update algebra: filterpy's ``ExtendedKalmanFilter`` holds the error state (zero before each update) and the
+15x15 covariance; the covariance prediction ``F P F^T + Q`` and the update arithmetic -- filterpy's own
+``update`` equations, Joseph form -- run in numba on those arrays in place (``kernels.propagate_covariance``,
+``kernels.joseph_update``, equal to filterpy's ``update`` to ~1e-12 relative,
+tests/test_estimation_update.py): filterpy's generic ``update`` cost ~0.7 ms a call in a loaded flight
+(callbacks, ``np.dot`` on small arrays, ``scipy.linalg.inv`` argument checks, ``eye(n)`` per call, copies of
+x, P and z stored), the largest single cost of an in-process flight.  The update's error estimate is
+injected into the nominal state multiplicatively (``kernels.inject``) and the covariance reset.  Gating
+(per-axis sigma test) is computed first from the same ``H P H^T + R``.
 """
 
 from __future__ import annotations
@@ -43,6 +46,9 @@ from .params import EkfParams
 from .timecheck import CameraTimeCheck
 
 GROUND_Z = 0.0      # flat ground: the NED origin is home on the ground
+_imu_step = K.imu_step
+_IMU_DROPPED, _IMU_DT_IRREGULAR, _IMU_DELTA_DONE = K.IMU_DROPPED, K.IMU_DT_IRREGULAR, K.IMU_DELTA_DONE
+_new_tuple = tuple.__new__
 
 
 class NavOutput(NamedTuple):
@@ -59,15 +65,6 @@ class EstimatorError(RuntimeError):
     pass
 
 
-def _h_const(_x: np.ndarray, H: np.ndarray) -> np.ndarray:
-    return H
-
-
-def _hx_zero(_x: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    return z0
-
-
-_ZEROS = {m: np.zeros(m) for m in range(1, 10)}
 _RANGE, _FLOW, _TILT = 0, 1, 2
 
 
@@ -105,6 +102,7 @@ class NavFilter:
         self._horizon_us = p.delay_horizon * 1e6
         self._half_pred_us = 0.5 * p.pred_dt * 1e6
         self._reset_done = False
+        self._dispatch: dict = {}           # sample type -> handler, filled by reset()
         self._on_ground = True
         self._aligned = False
         self._at_rest: bool | None = None     # None: follow on_ground (nobody said otherwise)
@@ -135,6 +133,10 @@ class NavFilter:
         self._dbuf = np.zeros((K.ND, 8))
         self._dmeta = np.zeros(3, dtype=np.int64)
         self._out = np.zeros(K.NOUT)
+        self._imu_arrays = (self._raw, self._rmeta, self._acc, self._dbuf, self._dmeta, self._out, self._xn,
+                            self._kc)
+        self._dispatch = {ImuSample: self._on_imu, RangeSample: self._on_range, FlowSample: self._on_flow,
+                          TiltSample: self._on_tilt}
         self._F = np.eye(K.NE)
         self._T = np.zeros((K.NE, K.NE))
         self._Q = np.zeros((K.NE, K.NE))
@@ -153,7 +155,6 @@ class NavFilter:
         self._align_n = 0
         self._align_sum = np.zeros(6)
         self._align_tilt: tuple[float, float] | None = None
-        self._tmp3 = np.zeros(3)
         self._gnd_acc = np.zeros(8)         # ground aiding: t_end, sum dt, sum dang, sum dvel
         self._reset_done = True
         self._aligned = False
@@ -230,19 +231,30 @@ class NavFilter:
     # ------------------------------------------------------------------ input
     def handle(self, sample) -> None:
         """Take one sample (ImuSample, RangeSample, FlowSample, TiltSample) in arrival order."""
-        if not self._reset_done:
-            raise EstimatorError("NavFilter.reset() must be called before handle()")
-        t = type(sample)
-        if t is ImuSample:
-            self._on_imu(sample)
-        elif t is RangeSample:
-            self._on_range(sample)
-        elif t is FlowSample:
-            self._on_flow(sample)
-        elif t is TiltSample:
-            self._on_tilt(sample)
-        else:
+        # 500 Hz: the aligned IMU path inline (no method call, the kernel's arrays from one prebuilt
+        # tuple); other samples through a type -> method table built by reset()
+        if type(sample) is ImuSample and self._aligned:
+            self._imu_n += 1
+            t_us, g, a = sample
+            flags = _imu_step(*self._imu_arrays, float(t_us), g[0], g[1], g[2], a[0], a[1], a[2])
+            if flags:
+                if flags & _IMU_DROPPED:
+                    self._imu_dropped += 1
+                    return
+                self._t_now = t_us
+                if flags & _IMU_DT_IRREGULAR:
+                    self._imu_irregular += 1
+                if flags & _IMU_DELTA_DONE:
+                    self._run_filter()
+            else:
+                self._t_now = t_us
+            return
+        h = self._dispatch.get(type(sample))
+        if h is None:
+            if not self._reset_done:
+                raise EstimatorError("NavFilter.reset() must be called before handle()")
             raise TypeError(f"NavFilter.handle: not a sensor sample: {type(sample).__name__}")
+        h(sample)
 
     def _on_imu(self, s: ImuSample) -> None:
         g, a = s.gyro, s.accel
@@ -397,11 +409,15 @@ class NavFilter:
         return K.gate_ratio(self._ekf.P, m.H, m.R, m.innovation, gate, sd), sd
 
     def _update(self, m: Measurement) -> None:
+        # filterpy's ExtendedKalmanFilter keeps x and P; the update arithmetic (its Joseph form, the same
+        # equations) runs in numba on them in place: filterpy's generic update() took ~0.7 ms a call in a
+        # flight (callbacks, np.dot on small arrays, scipy inv with argument checks, eye(n) each call,
+        # copies of x, P and z stored); see kernels.joseph_update and tests/test_estimation_update.py.
         ekf = self._ekf
-        ekf.x = np.zeros(K.NE)
-        ekf.update(m.innovation, _h_const, _hx_zero, R=m.R, args=(m.H,), hx_args=(_ZEROS[len(m.innovation)],))
-        K.inject(self._xn, ekf.x, ekf.P)
-        ekf.x = np.zeros(K.NE)
+        x = ekf.x                     # zero: the error state before each update
+        K.joseph_update(x, ekf.P, m.H, m.R, m.innovation)
+        K.inject(self._xn, x, ekf.P)
+        x[:] = 0.0
 
     def _fuse(self, src: SourceCounters, m: Measurement | None, gate: float, t_us: float) -> bool:
         if m is None:
@@ -502,26 +518,17 @@ class NavFilter:
                      t1: float) -> np.ndarray:
         """Normalised residuals (3 x 5) for the capture interval shifted by -1, 0, +1 frame: flow (2)
         and pipeline gyro vs IMU (3, zero weight when the pipeline gives none)."""
-        P = self.p.frame_period * 1e6
-        gyro = np.array([s.gyro_x, s.gyro_y, s.gyro_z])
-        use_g = bool(np.all(np.isfinite(gyro)) and np.any(gyro != 0.0))
-        out = np.zeros((3, 5))
-        th = self._tmp3
-        for row, sh in enumerate((-P, 0.0, P)):
-            if sh == 0.0:
-                th[:] = th0
-            else:
-                K.gyro_integral(self._raw, self._rmeta, t0 + sh, t1 + sh, th)
-            out[row, 0:2] = (m.innovation + th0[0:2] - th[0:2]) / sf
-            if use_g:
-                out[row, 2:5] = (gyro - th) / self.p.tchk_gyr_sd
+        out = np.empty((3, 5))
+        K.flow_consistency(self._raw, self._rmeta, m.innovation, th0, sf, float(s.gyro_x), float(s.gyro_y),
+                           float(s.gyro_z), self.p.tchk_gyr_sd, t0, t1, self.p.frame_period * 1e6, out)
         return out
 
     # ------------------------------------------------------------------ output
     def output(self) -> NavOutput:
         """High-rate state at the newest IMU sample (centre of mass)."""
         o = self._out.copy()
-        return NavOutput(o[13:16], o[16:19], o[6:10], o[10:13])
+        # tuple.__new__ directly: NavOutput(...) goes through the namedtuple's Python-level __new__
+        return _new_tuple(NavOutput, (o[13:16], o[16:19], o[6:10], o[10:13]))
 
     @property
     def filter_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -425,3 +425,113 @@ def inject(xn, dx, P):
             m = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = m
             P[j, i] = m
+
+
+@njit(cache=True)
+def joseph_update(x, P, H, R, y):
+    """The arithmetic of filterpy's ``ExtendedKalmanFilter.update`` with a constant Jacobian ``H`` (m x n)
+    and the innovation ``y`` (= z - h(x)) given, in place on the filter's own ``x`` (n) and ``P`` (n x n):
+
+        S = H P H^T + R,  K = P H^T S^-1,  x <- x + K y,  P <- (I - K H) P (I - K H)^T + K R K^T
+
+    (Joseph form, as filterpy).  Why not filterpy's update: per call it runs the two callbacks, ``np.dot``
+    on 15x15 / 15xm arrays, ``scipy.linalg.inv`` (argument validation, BLAS type lookup), builds
+    ``eye(n) - K H``, stores S, SI, K, y, a deepcopy of z and copies of x and P: ~0.7 ms per call in a
+    flight against a few microseconds here.  Zeros of H (most of it) are skipped; the result equals
+    filterpy's to rounding (tests/test_estimation_filter.py::test_joseph_update_equals_filterpy)."""
+    m, n = H.shape
+    PHT = np.empty((n, m))
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for k in range(n):
+                h = H[a, k]
+                if h != 0.0:
+                    acc += P[i, k] * h
+            PHT[i, a] = acc
+    S = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            acc = 0.0
+            for k in range(n):
+                h = H[a, k]
+                if h != 0.0:
+                    acc += h * PHT[k, b]
+            S[a, b] = acc + R[a, b]
+    SI = np.linalg.inv(S)
+    Kg = np.empty((n, m))
+    for i in range(n):
+        for b in range(m):
+            acc = 0.0
+            for a in range(m):
+                acc += PHT[i, a] * SI[a, b]
+            Kg[i, b] = acc
+    for i in range(n):
+        acc = 0.0
+        for a in range(m):
+            acc += Kg[i, a] * y[a]
+        x[i] = x[i] + acc
+    # I - K H
+    IKH = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for a in range(m):
+                acc += Kg[i, a] * H[a, j]
+            IKH[i, j] = (1.0 if i == j else 0.0) - acc
+    # A = (I - K H) P
+    A = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                f = IKH[i, k]
+                if f != 0.0:
+                    acc += f * P[k, j]
+            A[i, j] = acc
+    # K R
+    KR = np.empty((n, m))
+    for i in range(n):
+        for b in range(m):
+            acc = 0.0
+            for a in range(m):
+                acc += Kg[i, a] * R[a, b]
+            KR[i, b] = acc
+    # P <- A (I - K H)^T + (K R) K^T
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                f = IKH[j, k]
+                if f != 0.0:
+                    acc += A[i, k] * f
+            kr = 0.0
+            for b in range(m):
+                kr += KR[i, b] * Kg[j, b]
+            P[i, j] = acc + kr
+
+
+@njit(cache=True)
+def flow_consistency(raw, rmeta, innov, th0, sf, gx, gy, gz, gyr_sd, t0_us, t1_us, period_us, out):
+    """Camera time-check residuals (3 x 5) into ``out`` for the capture interval [t0_us, t1_us] shifted by
+    -1, 0, +1 frame (``period_us``): flow (2) ``(innov + th0 - th_shifted) / sf`` and pipeline gyro vs IMU
+    integral (3) ``(gyro - th_shifted) / gyr_sd``, zero when the pipeline gives no gyro (all zero or not
+    finite).  ``th0`` is the integral over the unshifted interval.  (Was numpy on 2- and 3-vectors in
+    NavFilter._consistency, ~150 us a camera frame; the same element-wise arithmetic here.)"""
+    use_g = (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz)
+             and (gx != 0.0 or gy != 0.0 or gz != 0.0))
+    th = np.empty(3)
+    for row in range(3):
+        sh = (row - 1) * period_us
+        if row == 1:
+            th[0], th[1], th[2] = th0[0], th0[1], th0[2]
+        else:
+            gyro_integral(raw, rmeta, t0_us + sh, t1_us + sh, th)
+        for a in range(2):
+            out[row, a] = (innov[a] + th0[a] - th[a]) / sf[a]
+        if use_g:
+            out[row, 2] = (gx - th[0]) / gyr_sd
+            out[row, 3] = (gy - th[1]) / gyr_sd
+            out[row, 4] = (gz - th[2]) / gyr_sd
+        else:
+            out[row, 2] = out[row, 3] = out[row, 4] = 0.0
