@@ -134,7 +134,7 @@ def run(args) -> int:
         if args.cmd == "takeoff":
             if not (math.isfinite(args.alt) and args.alt > 0):
                 raise ValueError(f"takeoff altitude must be a positive number of metres, not {args.alt}")
-            for what, ack in (("mode GUIDED", lambda: v.set_mode("GUIDED")), ("arm", lambda: v.arm(True)),
+            for what, ack in (("mode GUIDED", lambda: v.set_mode("GUIDED")), ("arm", lambda: v.arm_when_ready()),
                               ("takeoff", lambda: v.command(22, 0, 0, 0, math.nan, math.nan, math.nan,
                                                             args.alt))):
                 a = ack()

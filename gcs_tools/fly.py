@@ -71,7 +71,7 @@ def fly(vehicle: Vehicle, path: str, timeout_s: float = 900.0, progress: bool = 
             targets[it.seq] = p
     vehicle.upload(items)
     vehicle.pump(0.2)
-    ack = vehicle.arm(True)
+    ack = vehicle.arm_when_ready()
     if not ack.ok:
         raise GcsError(f"arming refused ({ack.name}): {'; '.join(vehicle.statustext[-2:]) or 'no reason given'}")
     t_arm = vehicle.time_boot_s

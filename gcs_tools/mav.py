@@ -194,6 +194,18 @@ class Vehicle:
     def arm(self, arm: bool = True, force: bool = False) -> Ack:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0)
 
+    def arm_when_ready(self, timeout: float = 60.0, retry_s: float = 0.5) -> Ack:
+        """Arm, retrying while the vehicle answers TEMPORARILY_REJECTED (its estimator still aligning after
+        start-up, say) for up to ``timeout`` wall seconds; any other refusal is final.  The last ACK."""
+        end = time.monotonic() + timeout
+        while True:
+            ack = self.arm(True)
+            if ack.ok or ack.result != mav.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() >= end:
+                if not ack.ok:
+                    self.pump(0.3)          # collect the STATUSTEXT that says why
+                return ack
+            self.pump(retry_s)
+
     def set_mode(self, name: str) -> Ack:
         name = name.upper()
         if name not in MODES:
