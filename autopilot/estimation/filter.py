@@ -139,6 +139,7 @@ class NavFilter:
                           TiltSample: self._on_tilt}
         self._F = np.eye(K.NE)
         self._T = np.zeros((K.NE, K.NE))
+        self._d = np.zeros(8)               # the delta interval being processed (a row of dbuf)
         self._Q = np.zeros((K.NE, K.NE))
         self._ekf = ExtendedKalmanFilter(K.NE, 1)
         self._ekf.x = np.zeros(K.NE)
@@ -371,14 +372,13 @@ class NavFilter:
         t_lim = self._t_now - self._horizon_us
         stepped = False
         ekf = self._ekf
-        while dm[2] > 0 and dbuf[dm[1], 0] <= t_lim:
-            d = dbuf[dm[1]].copy()
-            dm[1] = (dm[1] + 1) % dbuf.shape[0]
-            dm[2] -= 1
-            K.predict(self._xn, d, self._kc, self._noise, self._F, self._Q)
-            # covariance F P F^T + Q in numba rather than ekf.predict(): 1.6 us against filterpy's 8-17 us
-            # (measured), i.e. ~3 us per IMU sample of the 40 us budget; filterpy keeps P and the update.
-            K.propagate_covariance(ekf.P, self._F, self._Q, self._T)
+        d = self._d
+        step = K.filter_step
+        xn, kc, noise, F, Q, T = self._xn, self._kc, self._noise, self._F, self._Q, self._T
+        # pop the next delta interval due, predict the nominal state (numba) and the covariance F P F^T + Q
+        # in numba rather than ekf.predict(): 1.6 us against filterpy's 8-17 us (measured); filterpy's
+        # ExtendedKalmanFilter keeps P (updated in place)
+        while step(dbuf, dm, t_lim, d, xn, kc, noise, F, Q, ekf.P, T):
             self._t_filter = int(d[0])
             if self._ground_at(d[0]):
                 g = self._gnd_acc

@@ -535,3 +535,21 @@ def flow_consistency(raw, rmeta, innov, th0, sf, gx, gy, gz, gyr_sd, t0_us, t1_u
             out[row, 4] = (gz - th[2]) / gyr_sd
         else:
             out[row, 2] = out[row, 3] = out[row, 4] = 0.0
+
+
+@njit(cache=True)
+def filter_step(dbuf, dmeta, t_lim_us, d, xn, kc, noise, F, Q, P, T):
+    """If the oldest buffered delta interval ends at or before ``t_lim_us``: pop it into ``d`` (8), predict the
+    nominal state over it (``predict``) and the covariance ``P <- F P F^T + Q`` (``propagate_covariance``);
+    returns True.  Else False, nothing changed.  (One call instead of the FIFO bookkeeping on numpy scalars
+    and two kernel calls from Python, 100 times a second.)"""
+    if dmeta[2] <= 0 or not dbuf[dmeta[1], 0] <= t_lim_us:
+        return False
+    j = dmeta[1]
+    for k in range(8):
+        d[k] = dbuf[j, k]
+    dmeta[1] = (j + 1) % dbuf.shape[0]
+    dmeta[2] -= 1
+    predict(xn, d, kc, noise, F, Q)
+    propagate_covariance(P, F, Q, T)
+    return True
