@@ -181,7 +181,8 @@ class Recorder:
         st, sp = core.record.state, core.record.setpoint
         e = (*st.position, *st.velocity, *st.quaternion) if st is not None else (math.nan,) * 10
         s = (sp.position[0], sp.position[1], sp.position[2], sp.yaw) if sp is not None else (math.nan,) * 4
-        self.rows.append((t_us, bool(out.saturated.any()), *s, *e))
+        sat = out.saturated
+        self.rows.append((t_us, bool(sat[0] or sat[1] or sat[2] or sat[3]), *s, *e))
 
     def save(self, path: str, core, extra: dict) -> None:
         a = np.array(self.rows, dtype=float).reshape(-1, 16)
@@ -246,6 +247,7 @@ def run(args) -> int:
                 if traj is not None:
                     core.guidance = TrajectoryGuidance(traj, land_at)
                 core.reset(t_us, pos, yaw, on_ground=not args.airborne, armed=armed)
+                link.want_truth = truth_fb      # on its filter the core needs the truth only for the start
             out = core.step(t_us, tick.samples, tick.truth if truth_fb else None)
             if gcs is not None:
                 gcs.service(t_us)

@@ -81,6 +81,9 @@ class HilLink:
         self._timeout = link_timeout_s
         self._cpu0 = self._cpu_last = 0.0
         self.lost = False            # the link was lost (no graceful close then)
+        self._rbuf = bytearray(65536)      # one receive buffer for the run (recv_into)
+        self._rview = memoryview(self._rbuf)
+        self.want_truth = True       # False: ODOMETRY is not decoded, ticks carry truth None (a core on its filter)
 
     @property
     def stats(self) -> dict:
@@ -197,17 +200,17 @@ class HilLink:
                 self._cpu_last = time.process_time()
                 raise LinkLost("the simulator ended the run")
             try:
-                data = self.sock.recv(65536)
+                n = self.sock.recv_into(self._rbuf)
             except TimeoutError:
                 raise self._lost(f"simulator silent for {self._timeout:g} s (link lost)") from None
             except ConnectionResetError:
                 raise self._lost("simulator closed the link without ending the run (connection reset)") from None
             except OSError as exc:
                 raise self._lost(f"simulator link lost ({exc})") from None
-            if not data:
+            if not n:
                 extra = f", {self.parser.pending()} bytes of a truncated message dropped" if self.parser.pending() else ""
                 raise self._lost(f"simulator closed the link without ending the run{extra}")
-            self._frames = self.parser.feed(data)
+            self._frames = self.parser.feed(self._rview[:n])
 
     def _handle(self, fr: M.Frame) -> Tick | None:
         mid = fr.msgid
@@ -235,7 +238,8 @@ class HilLink:
                 truth, self._truth = self._truth, None
                 return Tick(t_us, samples, truth)
             if mid == M.ODOMETRY.msgid:
-                self._truth = M.decode_odometry(fr.payload)
+                if self.want_truth:
+                    self._truth = M.decode_odometry(fr.payload)
             elif mid == M.DISTANCE_SENSOR.msgid:
                 # time_boot_ms has only ms: the sample is stamped with the tick it arrives with (its own time)
                 ms = M.DISTANCE_SENSOR.struct.unpack(fr.payload)[0]

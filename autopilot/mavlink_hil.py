@@ -74,12 +74,14 @@ INCL_NAME = b"INCL"
 TYPE_MASK_IDLE = 0xFFFF
 
 MAGIC_V2, MAGIC_V1 = 0xFD, 0xFE
+_HDR2 = struct.Struct("<7B")        # magic, len, incompat, compat, seq, sysid, compid (the msgid follows)
+_CRC = struct.Struct("<H")
 
 
 class MsgDef:
     """One message: id, crc_extra, payload length and a struct in wire order (from pymavlink's dialect)."""
 
-    __slots__ = ("name", "msgid", "crc_extra", "struct", "length", "fields")
+    __slots__ = ("name", "msgid", "crc_extra", "struct", "length", "fields", "id_bytes", "extra_byte")
 
     def __init__(self, cls):
         self.name = cls.msgname
@@ -88,6 +90,8 @@ class MsgDef:
         self.struct = struct.Struct(cls.unpacker.format)
         self.length = self.struct.size
         self.fields = list(cls.ordered_fieldnames)
+        self.id_bytes = self.msgid.to_bytes(3, "little")     # the MAVLink 2 header's msgid field
+        self.extra_byte = bytes((self.crc_extra,))           # the CRC's last input byte
 
 
 def _def(name: str) -> MsgDef:
@@ -111,6 +115,7 @@ MESSAGES = {d.msgid: d for d in (HEARTBEAT, HIL_SENSOR, HIL_ACTUATOR_CONTROLS, D
 _CRC_EXTRA = {i: d.crc_extra for i, d in MESSAGES.items()}
 _LENGTH = {i: d.length for i, d in MESSAGES.items()}
 _V1_IDS = {i for i in MESSAGES if i < 256}
+_KNOWN = {i: (d.extra_byte, d.length) for i, d in MESSAGES.items()}   # the parser's per-frame lookup
 
 MAV_TYPE_COAXIAL = _mav.MAV_TYPE_COAXIAL
 MAV_AUTOPILOT_GENERIC = _mav.MAV_AUTOPILOT_GENERIC
@@ -138,16 +143,12 @@ class Writer:
 
     def add(self, d: MsgDef, *values) -> None:
         payload = d.struct.pack(*values)
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:   # MAVLink 2 trailing-zero truncation
-            n -= 1
-        msgid = d.msgid
-        hdr = bytes((MAGIC_V2, n, 0, 0, self.seq, self.sysid, self.compid,
-                     msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
-        self.seq = (self.seq + 1) & 0xFF
-        body = hdr[1:] + payload[:n]
-        crc = _crc16(body + bytes((d.crc_extra,)))
-        frame = hdr[:1] + body + bytes((crc & 0xFF, crc >> 8))
+        n = len(payload.rstrip(b"\0")) or 1     # MAVLink 2 trailing-zero truncation (at least one byte kept)
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        frame = _HDR2.pack(MAGIC_V2, n, 0, 0, seq, self.sysid, self.compid) + d.id_bytes + payload[:n]
+        crc = _crc16(d.extra_byte, _crc16(frame[1:]))
+        frame += _CRC.pack(crc)
         self.buf += frame
         if self.log is not None:
             self.log += self.stamp + frame
@@ -188,6 +189,9 @@ class Parser:
         i = 0
         n = len(buf)
         st = self.stats
+        log = self.log
+        known = _KNOWN
+        crc16 = _crc16
         while i < n:
             b = buf[i]
             if b == MAGIC_V2:
@@ -219,21 +223,20 @@ class Parser:
                 st["garbage_bytes"] += 1
                 i += 1
                 continue
-            extra = _CRC_EXTRA.get(msgid)
-            if extra is None:
+            kn = known.get(msgid)
+            if kn is None:
                 # unknown to this link (or a false magic): cannot check its CRC; skip the magic byte only
                 st["unknown_msgid"] += 1
                 st["garbage_bytes"] += 1
                 i += 1
                 continue
+            extra_byte, full = kn
             pend = hdr_end + plen
-            crc = buf[pend] | (buf[pend + 1] << 8)
-            if _crc16(bytes(buf[i + 1:pend]) + bytes((extra,))) != crc:
+            if crc16(extra_byte, crc16(buf[i + 1:pend])) != buf[pend] | (buf[pend + 1] << 8):
                 st["bad_crc"] += 1
                 st["garbage_bytes"] += 1
                 i += 1          # a false magic inside garbage, or a corrupted frame: resync after it
                 continue
-            full = _LENGTH[msgid]
             if plen > full or (b == MAGIC_V1 and plen != full):
                 st["bad_length"] += 1
                 i += total
@@ -247,10 +250,11 @@ class Parser:
                 out.append(Frame(msgid, buf[i + 5], buf[i + 6], buf[i + 4], payload))
             else:
                 out.append(Frame(msgid, buf[i + 3], buf[i + 4], buf[i + 2], payload))
-            st["frames"] += 1
-            if self.log is not None:
-                self.log += self.stamp + buf[i:i + total]
+            if log is not None:
+                log += self.stamp + buf[i:i + total]
             i += total
+        if out:
+            st["frames"] += len(out)
         if i:
             del buf[:i]
         return out
@@ -273,11 +277,15 @@ def decode_hil_sensor(p: bytes) -> tuple[int, int, int, ImuSample]:
     return v[14], v[15], v[0], ImuSample(v[0], (v[4], v[5], v[6]), (v[1], v[2], v[3]))
 
 
-def add_distance_sensor(w: Writer, s: RangeSample) -> None:
+def _distance_values(s: RangeSample) -> tuple:
     d = s.distance_m
     cm = UINT16_MAX if not math.isfinite(d) else min(UINT16_MAX - 1, max(0, int(round(d * 100.0))))
-    w.add(DISTANCE_SENSOR, s.t_us // 1000, int(round(s.min_m * 100.0)), int(round(s.max_m * 100.0)), cm,
-          0, 0, ROT_PITCH_270, 255, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+    return (s.t_us // 1000, int(round(s.min_m * 100.0)), int(round(s.max_m * 100.0)), cm,
+            0, 0, ROT_PITCH_270, 255, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+
+
+def add_distance_sensor(w: Writer, s: RangeSample) -> None:
+    w.add(DISTANCE_SENSOR, *_distance_values(s))
 
 
 def _f32(v: float) -> float:
@@ -294,7 +302,7 @@ def decode_distance_sensor(p: bytes, t_us: int) -> RangeSample:
 
 def range_exact(s: RangeSample) -> bool:
     """Does DISTANCE_SENSOR's whole-centimetre encoding carry this sample exactly?"""
-    r = decode_distance_sensor(_payload_of(add_distance_sensor, s), s.t_us)
+    r = decode_distance_sensor(DISTANCE_SENSOR.struct.pack(*_distance_values(s)), s.t_us)   # the wire's values
     same = (r.distance_m == s.distance_m) or (math.isnan(r.distance_m) and math.isnan(s.distance_m))
     return same and r.min_m == s.min_m and r.max_m == s.max_m
 
@@ -321,7 +329,10 @@ def decode_debug_vect(p: bytes) -> tuple[bytes, TiltSample]:
 def add_odometry(w: Writer, s: TruthSample) -> None:
     p, v, q, r = s.position, s.velocity, s.quaternion, s.rates
     w.add(ODOMETRY, s.t_us, p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2], r[0], r[1], r[2],
-          _NAN, *_ZERO21, _NAN, *_ZERO21, MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_NED, 0, 0, 0)
+          *_ODOMETRY_TAIL)
+
+
+_ODOMETRY_TAIL = (_NAN, *_ZERO21, _NAN, *_ZERO21, MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_NED, 0, 0, 0)
 
 
 def decode_odometry(p: bytes) -> TruthSample:

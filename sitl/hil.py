@@ -46,6 +46,7 @@ import numpy as np
 from autopilot import mavlink_hil as M
 from autopilot.core import CONTROL_PERIOD_US
 from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
+from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample
 
 from . import params as P
 from .analysis.trim import TrimError
@@ -101,6 +102,8 @@ class SimLink:
         self._timeout = link_timeout_s
         self.peer_heartbeat = False
         self.tlog: bytearray | None = None
+        self._rbuf = bytearray(65536)      # one receive buffer for the run (recv_into)
+        self._rview = memoryview(self._rbuf)
 
     @property
     def stats(self) -> dict:
@@ -135,16 +138,16 @@ class SimLink:
         w = self.writer
         imu = None
         for s in samples:
-            kind = type(s).__name__
-            if kind == "ImuSample":
+            kind = type(s)
+            if kind is ImuSample:
                 imu = s
-            elif kind == "RangeSample":
+            elif kind is RangeSample:
                 M.add_distance_sensor(w, s)
                 if not M.range_exact(s):
                     self.counts["range_inexact"] += 1
-            elif kind == "FlowSample":
+            elif kind is FlowSample:
                 M.add_optical_flow(w, s)
-            elif kind == "TiltSample":
+            elif kind is TiltSample:
                 M.add_inclinometer(w, s)
         if k % TRUTH_HSQ_EVERY == 0:
             M.add_odometry(w, truth)
@@ -244,7 +247,7 @@ class SimLink:
                 except Exception:
                     self.counts["decode_error"] += 1
             try:
-                data = self.sock.recv(65536)
+                n = self.sock.recv_into(self._rbuf)
             except TimeoutError:
                 raise PeerLost(f"autopilot silent for {self._timeout:g} s at t = {t_us * 1e-6:.3f} s "
                                "(link lost)") from None
@@ -253,9 +256,9 @@ class SimLink:
                                "(connection reset)") from None
             except OSError as exc:
                 raise PeerLost(f"autopilot link lost ({exc})") from None
-            if not data:
+            if not n:
                 raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run")
-            self._frames = self.parser.feed(data)
+            self._frames = self.parser.feed(self._rview[:n])
 
     def close(self) -> None:
         for s in (self.sock, self.srv):
@@ -369,6 +372,18 @@ class TlogFile:
         self.f.close()
 
 
+def warm_up(cfg: SitlConfig) -> None:
+    """Load the plant side's compiled kernels (numba's on-disk cache, ~0.5 s of CPU at their first calls) while
+    the autopilot starts: one tick of a throwaway plant side built from the same configuration (its own wind and
+    sensor streams: the flight's are untouched, bit for bit)."""
+    side, x0, _duration, _keep = build_plant_side(cfg)
+    side.start(x0, 1.0, keep=True)
+    side.observe()
+    side.advance()
+    side.command((0.0,) * 16, False)
+    side.record(None, tick=0)
+
+
 def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     side, x0, duration, keep = build_plant_side(cfg) if built is None else built
     port = BASE_PORT + cfg.instance
@@ -381,6 +396,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     try:
         print(f"sitl: instance {cfg.instance}: waiting for the autopilot on tcp:127.0.0.1:{port}", file=out,
               flush=True)
+        warm_up(cfg)        # while the autopilot starts (it connects when its imports are done)
         link.accept()
         if cfg.log_dir:
             d = Path(cfg.log_dir)
