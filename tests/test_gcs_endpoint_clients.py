@@ -152,6 +152,8 @@ def test_mavproxy_wp_load_arm_and_mode_auto(tmp_path):
             assert wait_for(lambda: nav.mode == Mode.AUTO, 10.0)
             # MAVProxy shows the mode from our next HEARTBEAT (custom mode 3 = AUTO for a COAXIAL)
             assert wait_for(lambda: printed("Mode AUTO") or printed("AUTO>"), 5.0)
+            # MAVProxy's GCS heartbeats (1 Hz of wall time) bring the link up: wait for one, while it runs
+            assert wait_for(lambda: nav.link_calls[:1] == [False], 5.0), nav.link_calls
         finally:
             try:
                 proc.communicate(timeout=10)     # end of input makes MAVProxy exit
@@ -159,7 +161,6 @@ def test_mavproxy_wp_load_arm_and_mode_auto(tmp_path):
                 proc.kill()
                 proc.communicate()
             reader.join(5.0)
-        assert nav.link_calls[:1] == [False]     # MAVProxy's GCS heartbeats brought the link up
     items = nav.missions[0]
     assert [i.command for i in items] == [16, 22, 16, 16, 16, 16, 21]
     lat, lon, _ = HOME.to_geodetic(10.0, 0.0, 0.0)
