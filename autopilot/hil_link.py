@@ -165,23 +165,7 @@ class HilLink:
         HEARTBEAT (MAV_STATE_POWEROFF)."""
         if self.peer_ended:
             return True
-        frames = list(self._frames)
-        try:
-            self.sock.setblocking(False)
-            while True:
-                data = self.sock.recv(65536)
-                if not data:
-                    break
-                frames += self.parser.feed(data)
-        except OSError:
-            pass
-        for fr in frames:
-            try:
-                if fr.msgid == M.HEARTBEAT.msgid and M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
-                    return True
-            except Exception:
-                pass
-        return False
+        return M.peer_said_goodbye(self.sock, self.parser, self._frames)
 
     # ---- per tick
     def recv_tick(self) -> Tick:

@@ -369,6 +369,29 @@ def decode_heartbeat(p: bytes) -> tuple[int, int, int, int]:
     return v[1], v[2], v[3], v[4]
 
 
+def peer_said_goodbye(sock, parser, pending) -> bool:
+    """Whether the frames not yet handled (``pending``) or the bytes still readable from ``sock`` (fed to
+    ``parser``) hold the peer's end-of-run HEARTBEAT (MAV_STATE_POWEROFF).  Used by both ends of the link when
+    a send fails: a peer that announced the end and closed is a normal end, not a lost link."""
+    frames = list(pending)
+    try:
+        sock.setblocking(False)
+        while True:
+            data = sock.recv(65536)
+            if not data:
+                break
+            frames += parser.feed(data)
+    except OSError:
+        pass
+    for fr in frames:
+        try:
+            if fr.msgid == HEARTBEAT.msgid and decode_heartbeat(fr.payload)[3] == MAV_STATE_POWEROFF:
+                return True
+        except Exception:  # noqa: BLE001 - a frame that does not decode is not a goodbye
+            pass
+    return False
+
+
 # ---------------------------------------------------------------- messages: autopilot -> sitl
 def add_actuator_controls(w: Writer, t_us: int, controls, armed: bool, lockstep: bool = True) -> None:
     w.add(HIL_ACTUATOR_CONTROLS, t_us, LOCKSTEP_FLAG if lockstep else 0, *controls,

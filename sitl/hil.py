@@ -192,23 +192,7 @@ class SimLink:
     def _said_goodbye(self) -> bool:
         """Whether the frames not yet handled, or the bytes still readable, hold the autopilot's end-of-run
         HEARTBEAT (MAV_STATE_POWEROFF)."""
-        frames = list(self._frames)
-        try:
-            self.sock.setblocking(False)
-            while True:
-                data = self.sock.recv(65536)
-                if not data:
-                    break
-                frames += self.parser.feed(data)
-        except OSError:
-            pass
-        for fr in frames:
-            try:
-                if fr.msgid == M.HEARTBEAT.msgid and M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
-                    return True
-            except Exception:
-                pass
-        return False
+        return M.peer_said_goodbye(self.sock, self.parser, self._frames)
 
     def recv_command(self, t_us: int):
         """-> (controls[16], armed, setpoint (n, e, d, yaw) or None) answering tick ``t_us``.  Bounded."""
