@@ -54,6 +54,22 @@ def quat_to_dcm(q) -> np.ndarray:
     return R
 
 
+def quat_to_dcm_batch(q: np.ndarray) -> np.ndarray:
+    """Body->NED rotation matrices (n, 3, 3) of quaternions (n, 4), scalar first (flight-log analysis)."""
+    w, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (qy**2 + qz**2)
+    R[:, 0, 1] = 2 * (qx * qy - w * qz)
+    R[:, 0, 2] = 2 * (qx * qz + w * qy)
+    R[:, 1, 0] = 2 * (qx * qy + w * qz)
+    R[:, 1, 1] = 1 - 2 * (qx**2 + qz**2)
+    R[:, 1, 2] = 2 * (qy * qz - w * qx)
+    R[:, 2, 0] = 2 * (qx * qz - w * qy)
+    R[:, 2, 1] = 2 * (qy * qz + w * qx)
+    R[:, 2, 2] = 1 - 2 * (qx**2 + qy**2)
+    return R
+
+
 class Plant:
     """Nonlinear coaxial-helicopter plant, stepped at a fixed rate.
 

@@ -19,7 +19,7 @@ from autopilot.core import TrajectoryGuidance
 from autopilot.estimation import EkfParams
 from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
-from sitl.plant import tilt_angle
+from sitl.plant import quat_to_dcm_batch, tilt_angle
 from sitl.runner import InProcessRunner
 from sitl.scenarios.run import TimeFaultLanding, est_metrics, innovation_rejects, metrics, scenario_setup
 from sitl.sensors import SensorSuite
@@ -48,18 +48,7 @@ class EkfFlight:
 
     def est_vel_err(self) -> np.ndarray:
         x = self.log.state
-        q = x[:, 3:7]
-        w, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        R = np.empty((len(q), 3, 3))
-        R[:, 0, 0] = 1 - 2 * (qy**2 + qz**2)
-        R[:, 0, 1] = 2 * (qx * qy - w * qz)
-        R[:, 0, 2] = 2 * (qx * qz + w * qy)
-        R[:, 1, 0] = 2 * (qx * qy + w * qz)
-        R[:, 1, 1] = 1 - 2 * (qx**2 + qz**2)
-        R[:, 1, 2] = 2 * (qy * qz - w * qx)
-        R[:, 2, 0] = 2 * (qx * qz - w * qy)
-        R[:, 2, 1] = 2 * (qy * qz + w * qx)
-        R[:, 2, 2] = 1 - 2 * (qx**2 + qy**2)
+        R = quat_to_dcm_batch(x[:, 3:7])
         v = np.einsum("nij,nj->ni", R, x[:, 7:10])
         return np.linalg.norm(self.log.est[:, 3:6] - v, axis=1)
 

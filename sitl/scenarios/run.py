@@ -19,7 +19,7 @@ from autopilot.hover_model import HoverModel
 
 from .. import params as P
 from ..analysis.trim import trim_hover
-from ..plant import Plant, quat_to_euler, tilt_angle
+from ..plant import Plant, quat_to_dcm_batch, quat_to_euler, tilt_angle
 from ..runner import InProcessRunner
 from ..sensors import SensorParams, SensorSuite, split_overrides
 from . import AXES, NAMES, Scenario, build
@@ -207,18 +207,7 @@ def est_metrics(log) -> dict:
         return {}
     x, est = x[ok], est[ok]
     q = x[:, 3:7]
-    w, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    # body velocity -> NED with the true attitude
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (qy**2 + qz**2)
-    R[:, 0, 1] = 2 * (qx * qy - w * qz)
-    R[:, 0, 2] = 2 * (qx * qz + w * qy)
-    R[:, 1, 0] = 2 * (qx * qy + w * qz)
-    R[:, 1, 1] = 1 - 2 * (qx**2 + qz**2)
-    R[:, 1, 2] = 2 * (qy * qz - w * qx)
-    R[:, 2, 0] = 2 * (qx * qz - w * qy)
-    R[:, 2, 1] = 2 * (qy * qz + w * qx)
-    R[:, 2, 2] = 1 - 2 * (qx**2 + qy**2)
+    R = quat_to_dcm_batch(q)          # body velocity -> NED with the true attitude
     v_ned = np.einsum("nij,nj->ni", R, x[:, 7:10])
     dp = est[:, 0:3] - x[:, 0:3]
     dv = est[:, 3:6] - v_ned
