@@ -1,0 +1,155 @@
+"""The navigation filter's flight record (``FilterRecord``): every input in arrival order, every fusion's
+innovation, and the filter state with its covariance at a stated rate; saved as one ``.npz``.
+
+Attach one with ``NavFilter.attach_record(FilterRecord())`` before ``reset``.  Recording only reads the
+filter (the flight is bit for bit the one flown without it) and costs a list append per input plus one
+small numba call per fusion (measured in docs/estimation.md).
+
+Schema of the saved ``.npz`` (``FilterRecord.save``; ``load_record`` reads it back), version 1:
+
+- ``schema`` (int) 1; ``params_json`` (str): the ``EkfParams`` flown (field name -> value), ``gravity`` (m/s^2),
+  ``time_checks`` (bool, the constructor's choice), ``state_every`` (filter steps between state rows).
+- Inputs, in the order the filter received them: ``ev_kind`` (int8, one per call; ``EV_*`` below) and per
+  kind the rows in call order: ``imu`` (n, 7: t_us, gyro xyz rad/s, accel xyz m/s^2), ``range`` (n, 4: t_us,
+  distance, min, max m), ``flow`` (n, 9: t_us, integration_us, flow x y rad, gyro xyz rad, quality,
+  distance m), ``tilt`` (n, 4: t_us, roll, pitch rad, valid), ``reset`` (n, 10: t_us, position NED m, yaw rad,
+  has_quaternion, quaternion w x y z, NaN when none), ``flags`` (n, 2: kind-specific time t_us, value 0/1) for EV_GROUND / EV_REST / EV_CAMERA /
+  EV_TCHK, ``output`` (n, 10: position, velocity NED, quaternion; what ``output()`` returned, the core's
+  estimate each control step).
+- Fusions (one row per gated measurement): ``fu_t_us`` (fusion time), ``fu_src`` (index into
+  ``health.SOURCES``: range, flow, tilt, ground, level), ``fu_dim``, ``fu_result`` (1 fused, 0 rejected by the
+  innovation gate, -1 refused by the camera time checks), ``fu_ratio`` (the gate's test ratio, > 1 rejects),
+  ``fu_nis`` (y^T S^-1 y with S = H P H^T + R before the update), ``fu_innov`` (n, 6) and ``fu_sd`` (n, 6:
+  sqrt of the diagonal of S), NaN beyond ``fu_dim``.
+- Resets: ``rs_t_us``, ``rs_src`` (source index), ``rs_kind`` (0 height to the rangefinder, 1 velocity to
+  rest on the ground, 2 velocity and height after a lockout).
+- States (every ``state_every`` filter steps, 100 Hz / state_every): ``st_t_us`` (time of the delayed filter
+  state), ``st_x`` (n, 16 nominal state of the IMU point: p, v, q, gyro bias, accel bias), ``st_P`` (n, 15, 15).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
+
+SCHEMA = 1
+EV_IMU, EV_RANGE, EV_FLOW, EV_TILT, EV_RESET, EV_GROUND, EV_REST, EV_CAMERA, EV_TCHK, EV_OUTPUT = range(10)
+_KIND_OF = {ImuSample: EV_IMU, RangeSample: EV_RANGE, FlowSample: EV_FLOW, TiltSample: EV_TILT}
+MAXDIM = 6
+
+
+class RecordError(ValueError):
+    """A file that is not a filter record of this schema."""
+
+
+class FilterRecord:
+    """Filled by the filter it is attached to (``NavFilter.attach_record``)."""
+
+    def __init__(self, state_every: int = 5) -> None:
+        if int(state_every) < 1:
+            raise ValueError("state_every must be >= 1")
+        self.state_every = int(state_every)
+        self.events: list = []          # samples, ("flag", kind, t_us, v), ("reset", ...), output arrays
+        self.fusions: list = []         # (t_us, src, dim, result, ratio, nis, innov, sd)
+        self.resets: list = []          # (t_us, src, kind)
+        self.st_t: list = []
+        self.st_x: list = []
+        self.st_P: list = []
+        self.params: dict = {}
+        self.gravity = math.nan
+        self.time_checks = True
+        self._steps = 0
+
+    # --- filled by the filter
+    def fusion(self, t_us: float, src: int, result: int, ratio: float, nis: float, y: np.ndarray,
+               sd: np.ndarray) -> None:
+        self.fusions.append((float(t_us), src, len(y), result, float(ratio), float(nis), y.copy(), sd.copy()))
+
+    def step(self, t_us: int, xn: np.ndarray, P: np.ndarray) -> None:
+        self._steps += 1
+        if self._steps % self.state_every == 0:
+            self.st_t.append(int(t_us))
+            self.st_x.append(xn.copy())
+            self.st_P.append(P.copy())
+
+    # --- arrays
+    def arrays(self) -> dict[str, np.ndarray]:
+        rows: dict[int, list] = {k: [] for k in range(10)}
+        kinds = np.empty(len(self.events), dtype=np.int8)
+        for i, e in enumerate(self.events):
+            k = _KIND_OF.get(type(e))
+            if k == EV_IMU:
+                rows[k].append((e[0], *e[1], *e[2]))
+            elif k is not None:
+                rows[k].append(tuple(float(v) for v in e))
+            elif type(e) is np.ndarray:
+                k = EV_OUTPUT             # the output predictor's array: position, velocity, quaternion
+                rows[k].append(np.concatenate((e[13:19], e[6:10])))
+            elif e[0] == "flag":            # ("flag", kind, t_us, value): one array for all flag kinds
+                k = e[1]
+                rows[EV_GROUND].append(e[2:])
+            else:                           # ("reset", t_us, n, e, d, yaw, has_q, qw, qx, qy, qz)
+                k = EV_RESET
+                rows[EV_RESET].append(e[1:])
+            kinds[i] = k
+
+        def arr(k, width):
+            return np.array(rows[k], dtype=float).reshape(-1, width)
+
+        nf = len(self.fusions)
+        innov = np.full((nf, MAXDIM), np.nan)
+        sd = np.full((nf, MAXDIM), np.nan)
+        for i, f in enumerate(self.fusions):
+            innov[i, :f[2]] = f[6]
+            sd[i, :f[2]] = f[7]
+        fu = np.array([f[:6] for f in self.fusions], dtype=float).reshape(-1, 6)
+        rs = np.array(self.resets, dtype=float).reshape(-1, 3)
+        return {
+            "schema": np.array(SCHEMA), "params_json": np.array(json.dumps(self.params)),
+            "gravity": np.array(self.gravity), "time_checks": np.array(self.time_checks),
+            "state_every": np.array(self.state_every),
+            "ev_kind": kinds, "imu": arr(EV_IMU, 7), "range": arr(EV_RANGE, 4), "flow": arr(EV_FLOW, 9),
+            "tilt": arr(EV_TILT, 4), "reset": arr(EV_RESET, 10), "flags": arr(EV_GROUND, 2),
+            "output": arr(EV_OUTPUT, 10),
+            "fu_t_us": fu[:, 0], "fu_src": fu[:, 1].astype(np.int8), "fu_dim": fu[:, 2].astype(np.int8),
+            "fu_result": fu[:, 3].astype(np.int8), "fu_ratio": fu[:, 4], "fu_nis": fu[:, 5],
+            "fu_innov": innov, "fu_sd": sd,
+            "rs_t_us": rs[:, 0], "rs_src": rs[:, 1].astype(np.int8), "rs_kind": rs[:, 2].astype(np.int8),
+            "st_t_us": np.array(self.st_t, dtype=np.int64), "st_x": np.array(self.st_x).reshape(-1, 16),
+            "st_P": np.array(self.st_P).reshape(-1, 15, 15),
+        }
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        np.savez_compressed(path, **self.arrays())
+        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+
+def load_record(path) -> dict[str, np.ndarray]:
+    """A saved record's arrays (``RecordError`` for anything else)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise RecordError(f"{path}: not a readable .npz filter record ({exc})") from None
+    if "schema" not in d or int(d["schema"]) != SCHEMA or "ev_kind" not in d:
+        raise RecordError(f"{path}: not a navigation-filter record of schema {SCHEMA}")
+    return d
+
+
+def params_of(rec: dict):
+    """The ``EkfParams`` a record was flown with."""
+    from .params import EkfParams
+
+    values = json.loads(str(rec["params_json"]))
+    return EkfParams(**values)
+
+
+def params_dict(params) -> dict:
+    return {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
