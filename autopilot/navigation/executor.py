@@ -1,6 +1,6 @@
 """The mission executor's bookkeeping: the stored missions (mission, fence, rally), the current item, DO_JUMP
 counters, MISSION_STATE, and stepping through DO items.  What a navigation item flies is the navigator's
-(``Navigator._nav_tasks``); this class says which item is next and reports progress as events
+(``modes.auto.nav_tasks``); this class says which item is next and reports progress as events
 (``mission_current`` whenever the current item changes, ``item_reached`` through the navigator's callback).
 
 DO items run when reached in the sequence: DO_CHANGE_SPEED sets the cruise speed from the next leg on

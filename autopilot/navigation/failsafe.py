@@ -1,6 +1,6 @@
 """Failsafe monitoring: when each failsafe fires (once per episode) and clears, on simulation time.
 
-The monitor judges; the navigator acts (``Navigator._failsafe``: announce with a STATUSTEXT naming the cause,
+The monitor judges; the navigator acts (``failsafe_actions.act``: announce with a STATUSTEXT naming the cause,
 then the parameter's ``FsAction``).  Causes and their action parameters:
 
 - GCS link lost (``FS_GCS_ENABLE``): the endpoint judges the link on the wall clock (ground stations beat on

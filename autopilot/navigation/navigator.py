@@ -9,7 +9,7 @@ False).  Simulation time ``t`` from ``update`` is its only clock; commands act f
 Frames: NED (m) from home on the ground, positions of the centre of mass (the CoM rests ~0.19 m above the
 ground: ``ground_z`` is the estimate's z when resting, taken at arming); heights are -z; yaw rad (0 north).
 
-What it flies (each a queue of tasks, see ``_Task``):
+What it flies (each a queue of tasks, see ``tasks.Task``):
 
 - takeoff: spin-up (armed at idle until ``TKOFF_SPINUP`` s after arming), then a vertical leg with the boost
   acceleration ``TKOFF_ACCEL``; below ``TKOFF_BOOST_H`` the horizontal position loop is released (the
@@ -29,13 +29,16 @@ What it flies (each a queue of tasks, see ``_Task``):
 Modes: GUIDED (takeoff, reposition, position/velocity targets), AUTO (the mission), LOITER (hold where it
 is), RTL (climb to RTL_ALT if lower, home, land), LAND (here), BRAKE (hard stop, hold).  STABILIZE is refused
 (no pilot).  Boot mode LOITER: the hold mode (PX4 HOLD, what MAVSDK expects) and harmless on the ground.
+Where the parts live: the tasks and their profiles in ``tasks`` (touchdown detection in ``touchdown``), each
+mode's rules in ``modes/<mode>.py`` behind ``modes.ModeRules`` (GUIDED's commands in ``modes/guided.py``,
+the mission items' tasks in ``modes/auto.py``), failsafe dispatch in ``failsafe_actions`` beside the monitor
+(``failsafe``), telemetry in ``status``.  This class keeps the state and delegates.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,39 +46,24 @@ from ..control.base import Setpoint
 from ..core import GuidanceOutput
 from ..geodesy import Home
 from ..vehicle_api import Event, LandedState, MissionItem, MissionResult, Mode, Result, VehicleStatus
+from . import failsafe_actions, status
 from . import mission as M
+from . import tasks as T
 from .battery import Battery
 from .executor import MS_COMPLETE, MS_NOT_STARTED, MS_PAUSED, MissionExecutor
-from .failsafe import FailsafeMonitor, Trigger
-from .params import FsAction, NavParams
-from .profile import ZERO, Chain, Hold, Leg, Seek, Stop, VelocityTrack, YawMove
+from .failsafe import FailsafeMonitor
+from .modes import RULES, auto, guided
+from .params import NavParams
+from .profile import ZERO, YawMove
+from .status import EKF_OK_FLAGS
+from .tasks import Task
+from .touchdown import TouchdownDetector
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 EKF_CHECK_PERIOD = 0.1     # s between estimator-health reads
-LAND_CLAMP = 0.3           # m: the landing reference stops this far below the resting height
-TOUCHDOWN_DESCENT = 0.05   # m: "not descending" over the detection window
-_SENSORS = 1 | 2 | 64 | 256     # gyro, accel, optical flow (camera), laser (rangefinder)
-_CONTROL = 1024 | 2048 | 4096 | 8192 | 16384 | 32768    # rate, attitude, yaw, z, xy control, motor outputs
-_AHRS, _BATTERY, _PREARM = 0x200000, 0x2000000, 0x10000000
-_GEOFENCE = 0x100000            # MAV_SYS_STATUS_GEOFENCE: present; enabled with FENCE_ENABLE; healthy unless breached
-_EKF_OK_FLAGS = 1 | 2 | 4 | 8 | 32 | 64      # attitude, vel h/v, pos horiz rel, pos vert abs/agl
 
-
-@dataclass
-class _Task:
-    kind: str                       # takeoff | goto | hold | land | velocity | track
-    target: tuple | None = None     # NED
-    yaw: float | None = None        # rad, None keeps the heading
-    radius: float = 0.0             # m acceptance (goto)
-    duration: float = math.inf      # s (hold)
-    seq: int = -1                   # mission item to report reached on completion (goto/land/takeoff)
-    accel: float = 0.0              # m/s^2 (hold: stop deceleration; 0 = WPNAV_ACCEL)
-    started: bool = False
-    t_start: float = 0.0
-    phase: str = ""
-    ref: object = None
-    reached_at: float | None = None
+_Task = Task      # the former name
 
 
 class Navigator:
@@ -100,7 +88,7 @@ class Navigator:
         self.ref_v = ZERO
         self.ref_yaw = 0.0
         self._yaw_move: YawMove | None = None
-        self.tasks: deque[_Task] = deque()
+        self.tasks: deque[Task] = deque()
         self.events: list[Event] = []
         self.ex = MissionExecutor(self.home, self.params, lambda ev: self.events.append(ev))
         self.speed = self.params.wp_speed
@@ -109,11 +97,10 @@ class Navigator:
         self._ekf_healthy = True
         self._ekf_levelled = True
         self._ekf_reasons: tuple = ()
-        self._ekf_flags = _EKF_OK_FLAGS
+        self._ekf_flags = EKF_OK_FLAGS
         self._ekf_var = (0.0,) * 5
         self._camera_off = False
-        self._td_t0: float | None = None
-        self._td_z0 = 0.0
+        self.touchdown = TouchdownDetector()
         self._target_sp: tuple | None = None
         self._thrust_k = self._thrust_slope()
         self.reach_log: list[dict] = []     # per reached item: seq, t, horizontal/vertical error (m)
@@ -153,35 +140,7 @@ class Navigator:
         self._camera_off = not enabled
 
     def _read_ekf(self) -> None:
-        """Estimator health from ``core.estimator.status`` (``autopilot.estimation.EstimatorStatus``:
-        ``healthy``, ``aligned`` (levelled), ``reasons``, per-source status, ``std()``).  Truth feedback (or an
-        estimator without a status): always healthy."""
-        est = self._estimator()
-        st = getattr(est, "status", None) if est is not None else None
-        if callable(st):
-            st = st()
-        if st is None:
-            self._ekf_healthy = self._ekf_levelled = True
-            self._ekf_reasons, self._ekf_flags, self._ekf_var = (), _EKF_OK_FLAGS, (0.0,) * 5
-            return
-        self._ekf_healthy = bool(getattr(st, "healthy", True))
-        self._ekf_levelled = bool(getattr(st, "aligned", True))
-        self._ekf_reasons = tuple(getattr(st, "reasons", ()))
-        flags = 1 if self._ekf_levelled else 0       # attitude
-        rng, flow, gnd = (getattr(st, k, None) for k in ("range", "flow", "ground"))
-        on_ground = bool(getattr(st, "on_ground", False))
-        h_ok = (flow is not None and flow.healthy) or (on_ground and gnd is not None and gnd.healthy)
-        v_ok = (rng is not None and rng.healthy) or (on_ground and gnd is not None and gnd.healthy)
-        flags |= (2 | 8) if h_ok else 0                  # horizontal velocity, relative position
-        flags |= (4 | 32 | 64) if v_ok else 0            # vertical velocity, height (abs, above ground)
-        self._ekf_flags = flags
-        try:
-            sd = st.std()
-            ep = est.p
-            self._ekf_var = (sd["vel_m_s"] / ep.vel_sd_max, getattr(flow, "test_ratio", 0.0),
-                             sd["pos_d_m"] / ep.hgt_sd_max, 0.0, getattr(rng, "test_ratio", 0.0))
-        except (AttributeError, KeyError, TypeError, ZeroDivisionError):
-            self._ekf_var = (0.0,) * 5
+        status.read_ekf(self)
 
     # ================================================================ Guidance
     def update(self, t: float, est, landed: bool = False) -> GuidanceOutput:
@@ -206,7 +165,7 @@ class Navigator:
         if t >= self._ekf_next:
             self._ekf_next = t + EKF_CHECK_PERIOD
             self._read_ekf()
-        self._check_failsafes()
+        failsafe_actions.check_failsafes(self)
         if not self.armed:
             if not self.flying:
                 self.ground_z = self._est_p[2]
@@ -230,8 +189,8 @@ class Navigator:
             task = self.tasks[0]
             if not task.started:
                 task.started, task.t_start = True, t
-                self._start(task, t)
-            out, done = self._step(task, t, tf)
+                T.start(self, task, t)
+            out, done = T.step(self, task, t, tf)
             if not done:
                 return out
             if self.tasks and self.tasks[0] is task:
@@ -241,54 +200,16 @@ class Navigator:
         return out
 
     def _refill(self) -> bool:
-        """The queue ran dry: the next mission item in AUTO, else hold (flying) or idle (on the ground)."""
-        if self.mode == Mode.AUTO and self.ex.running:
-            self.ex.item_done()
-            tasks = self._next_item_tasks()
-            if tasks:
-                self.tasks.extend(tasks)
-                return True
+        """The queue ran dry: what the mode flies next (AUTO: the next mission item), else hold (flying) or
+        idle (on the ground)."""
+        more = RULES[self.mode].refill(self)
+        if more:
+            self.tasks.extend(more)
+            return True
         if self.flying:
-            self.tasks.append(_Task("hold"))
+            self.tasks.append(Task("hold"))
             return True
         return False
-
-    def _start(self, task: _Task, t: float) -> None:
-        P = self.params
-        k = task.kind
-        if task.yaw is not None:
-            self._yaw_move = YawMove(t, self.ref_yaw, task.yaw, P.yaw_rate)
-        if k == "goto":
-            a = self.ref_p
-            if task.yaw is None and P.wp_yaw_behavior == 1 and task.target is not None:
-                dn, de = task.target[0] - a[0], task.target[1] - a[1]
-                if math.hypot(dn, de) > 1.0:
-                    self._yaw_move = YawMove(t, self.ref_yaw, math.atan2(de, dn), P.yaw_rate)
-            if math.sqrt(sum(x * x for x in self.ref_v)) > 1e-3:
-                stop = Stop(t, a, self.ref_v, P.wp_accel)
-                leg = Leg(stop.t_end, stop.end, task.target, self.speed, P.wp_speed_up, P.wp_speed_dn, P.wp_accel)
-                task.ref = Chain(stop, leg)
-            else:
-                task.ref = Leg(t, a, task.target, self.speed, P.wp_speed_up, P.wp_speed_dn, P.wp_accel)
-        elif k == "hold":
-            acc = task.accel or P.wp_accel
-            task.ref = Stop(t, self.ref_p, self.ref_v, acc) if any(abs(x) > 1e-3 for x in self.ref_v) \
-                else Hold(self.ref_p)
-        elif k == "takeoff":
-            task.phase = "spinup"
-            self._set_camera(True)
-        elif k == "land":
-            task.phase = "descent"
-            task.ref = VelocityTrack(t, self.ref_p, self.ref_v, P.wp_accel_z)
-            self._td_t0 = None
-        elif k == "velocity":
-            task.ref = VelocityTrack(t, self.ref_p, self.ref_v, P.wp_accel)
-            task.ref.target = list(task.target)
-        elif k == "seek":
-            task.ref = Seek(t, self.ref_p, self.ref_v, task.target, self.speed, P.wp_speed_up, P.wp_speed_dn,
-                            P.wp_accel)
-        elif k == "track":
-            task.ref = None
 
     def _yaw(self, t: float) -> float:
         if self._yaw_move is not None:
@@ -301,191 +222,20 @@ class Navigator:
         self.ref_p, self.ref_v = p, v
         return Setpoint(position=np.array(p), yaw=self._yaw(t), velocity=np.array(v), acceleration=np.array(a))
 
-    def _step(self, task: _Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:
-        P = self.params
-        k = task.kind
-        if k == "takeoff":
-            return self._step_takeoff(task, t)
-        if k == "land":
-            return self._step_land(task, t, tf)
-        if k == "track":
-            if t - task.t_start > P.guided_timeout:     # setpoints stopped: hold where it is
-                task.kind, task.started = "hold", False
-                return self._emit(self.ref_p, ZERO, ZERO, t), False
-            pos, vel = task.target
-            return self._emit(pos, vel, ZERO, t), False
-        if k == "velocity" and t - task.t_start > P.guided_timeout:
-            task.ref.target = [0.0, 0.0, 0.0]
-        p, v, a = task.ref.at(t)
-        sp = self._emit(p, v, a, t)
-        if k == "goto":
-            return sp, self._goto_reached(task, t)
-        if k == "hold":
-            done = t - task.t_start >= task.duration
-            if done and task.seq >= 0:
-                self._reached(task.seq)
-            return sp, done
-        return sp, False
-
-    def _goto_reached(self, task: _Task, t: float) -> bool:
-        if t < task.ref.t_end:
-            return False
-        e = self._est_p
-        tg = task.target
-        dh = math.hypot(e[0] - tg[0], e[1] - tg[1])
-        dv = abs(e[2] - tg[2])
-        if dh <= task.radius and dv <= self.params.wp_alt_tol:
-            if task.seq >= 0:
-                self._reached(task.seq, dh, dv)
-            return True
-        return False
-
     def _reached(self, seq: int, dh: float = 0.0, dv: float = 0.0) -> None:
         self.events.append(Event("item_reached", seq=seq))
         self.reach_log.append({"seq": seq, "t": self.t, "error_m": dh, "vertical_error_m": dv})
-
-    def _step_takeoff(self, task: _Task, t: float) -> tuple[Setpoint | None, bool]:
-        P = self.params
-        if task.phase == "spinup":
-            if t < self.t_armed + P.takeoff_spinup:
-                return None, False
-            task.phase = "boost"
-            self.flying = True
-            e = self._est_p
-            self.ref_p = (e[0], e[1], self.ground_z)
-            self.ref_yaw = self._est_yaw
-            task.ref = Leg(t, self.ref_p, (e[0], e[1], task.target[2]), 1.0, P.takeoff_speed, P.wp_speed_dn,
-                           P.takeoff_accel)
-            self._say(f"Takeoff to {-task.target[2]:.1f} m", SEV_INFO)
-        p, v, a = task.ref.at(t)
-        e = self._est_p
-        if task.phase == "boost":
-            if self._height() >= P.boost_height:
-                task.phase = "climb"
-                task.target = (e[0], e[1], task.target[2])
-            else:    # horizontal position loop released: the setpoint follows the estimate
-                return self._emit((e[0], e[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t), False
-        tg = task.target
-        sp = self._emit((tg[0], tg[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t)
-        if t >= task.ref.t_end and abs(e[2] - tg[2]) <= P.wp_alt_tol:
-            if task.seq >= 0:
-                self._reached(task.seq, math.hypot(e[0] - tg[0], e[1] - tg[1]), abs(e[2] - tg[2]))
-            return sp, True
-        return sp, False
-
-    def _step_land(self, task: _Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:
-        P = self.params
-        ref: VelocityTrack = task.ref
-        h_ref = self.ground_z - ref.p[2]
-        if h_ref > P.land_final_height:
-            vz = min(P.land_speed_high,
-                     math.sqrt(P.land_speed ** 2 + 2.0 * P.wp_accel_z * 0.8 * (h_ref - P.land_final_height)))
-        else:
-            vz = P.land_speed
-            task.phase = "final"
-        ref.target = [0.0, 0.0, vz]
-        p, v, a = ref.at(t)
-        if p[2] > self.ground_z + LAND_CLAMP:
-            ref.p[2] = self.ground_z + LAND_CLAMP
-            p = (p[0], p[1], ref.p[2])
-        if not self._camera_off and self._height() < P.land_cam_off_height:
-            self._set_camera(False)
-        sp = self._emit(p, v, a, t)
-        # touchdown detection on the estimate
-        e = self._est_p
-        ok = (task.phase == "final" and abs(self._est_v[2]) < P.land_detect_vz
-              and (tf is None or tf < P.land_detect_thrust))
-        if not ok:
-            self._td_t0 = None
-            return sp, False
-        if self._td_t0 is None or e[2] > self._td_z0 + TOUCHDOWN_DESCENT:
-            self._td_t0, self._td_z0 = t, e[2]
-            return sp, False
-        if t - self._td_t0 < P.land_detect_time:
-            return sp, False
-        seq = task.seq
-        self._touchdown()
-        if seq >= 0:
-            self._reached(seq, 0.0, 0.0)
-        return None, True
 
     def _touchdown(self) -> None:
         self._say("Landed: touchdown detected, disarming", SEV_INFO)
         self.ground_z = self._est_p[2]
         self._do_disarm(None)
 
-    # ================================================================ mission executor
-    def _next_item_tasks(self) -> list[_Task]:
-        for _ in range(len(self.ex.items) + 1):
-            it = self.ex.next_nav_item(self._set_speed, self._reached)
-            if it is None:
-                return []
-            tasks = self._nav_tasks(it)
-            if tasks:
-                return tasks
-            self.ex.item_done()       # nothing to fly (e.g. a landing item while on the ground)
-        return []
-
     def _set_speed(self, v: float) -> None:
         self.speed = v
 
-    def _nav_tasks(self, it: MissionItem) -> list[_Task]:
-        P = self.params
-        cmd, seq = it.command, it.seq
-        here = (self.ref_p[0], self.ref_p[1])
-        if cmd == M.NAV_RETURN_TO_LAUNCH:
-            if not self.flying:
-                self._reached(seq)
-                return []
-            return self._rtl_tasks(seq)
-        if cmd == M.NAV_LAND:
-            if not self.flying:
-                self._reached(seq)
-                return []
-            tasks = []
-            if it.frame == M.LOCAL_NED or it.x != 0 or it.y != 0:
-                n, e, _ = M.item_position(it, self.home, here)
-                tasks.append(_Task("goto", (n, e, self.ref_p[2]), radius=P.wp_radius))
-            return tasks + [_Task("land", seq=seq)]
-        if cmd == M.NAV_DELAY:        # hold where it is for p1 s (on the ground: nothing to wait for)
-            if not self.flying or it.param1 <= 0:
-                self._reached(seq)
-                return []
-            return [_Task("hold", duration=float(it.param1), seq=seq)]
-        h = M.item_height(it, self.home)
-        if cmd == M.NAV_TAKEOFF:
-            tgt = (here[0], here[1], -h)
-            if not self.flying:
-                return [_Task("takeoff", tgt, seq=seq)]
-            return [_Task("goto", tgt, radius=P.wp_radius, seq=seq)]
-        n, e, d = M.item_position(it, self.home, here)
-        tasks = []
-        if not self.flying:       # no NAV_TAKEOFF first: take off to this waypoint's height, then go
-            tasks.append(_Task("takeoff", (here[0], here[1], d)))
-        yaw = math.radians(it.param4) if math.isfinite(it.param4) and cmd == M.NAV_WAYPOINT else None
-        radius = it.param2 if cmd == M.NAV_WAYPOINT and math.isfinite(it.param2) and it.param2 > 0 \
-            else P.wp_radius
-        tasks.append(_Task("goto", (n, e, d), yaw=yaw, radius=radius, seq=seq))
-        hold = it.param1 if math.isfinite(it.param1) and it.param1 > 0 else 0.0
-        if hold > 0:
-            tasks.append(_Task("hold", duration=hold))
-        return tasks
-
-    def _rtl_tasks(self, seq: int = -1) -> list[_Task]:
-        P = self.params
-        z = self.ref_p[2]
-        tasks = []
-        if P.rtl_alt > 0 and -z < P.rtl_alt:
-            z = -P.rtl_alt
-            tasks.append(_Task("goto", (self.ref_p[0], self.ref_p[1], z), radius=max(P.wp_radius, 1.0)))
-        tasks.append(_Task("goto", (0.0, 0.0, z), radius=P.wp_radius))
-        tasks.append(_Task("land", seq=seq))
-        return tasks
-
     def _start_auto(self, restart: bool = False) -> None:
-        self.tasks.clear()
-        self.ex.start(restart)
-        self.speed = self.params.wp_speed
+        auto.start_auto(self, restart)
 
     # ================================================================ modes
     def _enter(self, mode: Mode) -> None:
@@ -496,38 +246,23 @@ class Navigator:
             self.ex.pause()
         if not self.armed:
             return
-        if not self.flying:
-            self.tasks.clear()
-            if mode == Mode.AUTO:
-                self._start_auto()
-            elif mode in (Mode.LAND, Mode.RTL):
-                self._do_disarm("Disarming: landed")
-            return
         self.tasks.clear()
-        if mode == Mode.AUTO:
-            self._start_auto()
-        elif mode == Mode.RTL:
-            self.speed = self.params.rtl_speed or self.params.wp_speed
-            self.tasks.extend(self._rtl_tasks())
-        elif mode == Mode.LAND:
-            self.tasks.append(_Task("land"))
-        elif mode == Mode.BRAKE:
-            self.tasks.append(_Task("hold", accel=self.params.brake_accel))
-        else:       # GUIDED, LOITER: stop and hold where it is
-            self.tasks.append(_Task("hold"))
+        rules = RULES[mode]
+        if not self.flying:
+            rules.on_ground(self)
+            return
+        self.tasks.extend(rules.tasks(self))
 
     def set_mode(self, mode: Mode) -> Result:
         try:
             mode = Mode(int(mode))
         except ValueError:
             return Result(UNSUPPORTED, f"Mode {mode} unknown")
-        if mode == Mode.STABILIZE:
-            return Result(DENIED, "Mode STABILIZE needs a pilot: not available")
-        if mode == Mode.AUTO:
-            r = self.ex.flyable()
-            if r:
-                return Result(DENIED, f"Mode AUTO: {r}")
-        if mode == self.mode and not (mode == Mode.AUTO and not self.ex.running and self.armed):
+        rules = RULES[mode]
+        bad = rules.refuse(self)
+        if bad:
+            return Result(DENIED, bad)
+        if mode == self.mode and not rules.reenter(self):
             return Result(ACCEPTED)
         self._enter(mode)
         return Result(ACCEPTED)
@@ -536,7 +271,7 @@ class Navigator:
     def _prearm(self) -> tuple[int, str] | None:
         """(code, reason) of the first failed pre-arm check, None if all pass."""
         P = self.params
-        if self.mode in (Mode.RTL, Mode.LAND, Mode.BRAKE):
+        if not RULES[self.mode].armable:
             return DENIED, f"mode {self.mode.name} not armable"
         if not self._have_est:
             return TEMP_REJECTED, "no state estimate yet"
@@ -561,7 +296,6 @@ class Navigator:
             if r:
                 return DENIED, r
         return None
-
     def arm(self, force: bool = False) -> Result:
         if self.armed:
             return Result(ACCEPTED)
@@ -602,22 +336,7 @@ class Navigator:
         return Result(ACCEPTED)
 
     def takeoff(self, altitude_m: float) -> Result:
-        P = self.params
-        h = altitude_m if (altitude_m is not None and math.isfinite(altitude_m) and altitude_m > 0) \
-            else P.takeoff_alt
-        if not self.armed:
-            return Result(DENIED, "Takeoff: arm first")
-        if self.flying:
-            return Result(DENIED, "Takeoff: already flying")
-        if self.mode in (Mode.RTL, Mode.LAND):
-            return Result(DENIED, f"Takeoff: not in mode {self.mode.name} (use GUIDED)")
-        if P.fence_enable and h > P.fence_alt_max:
-            return Result(DENIED, f"Takeoff: {h:g} m above FENCE_ALT_MAX {P.fence_alt_max:g} m")
-        if self.mode != Mode.GUIDED:
-            self._enter(Mode.GUIDED)
-        self.tasks.clear()
-        self.tasks.append(_Task("takeoff", (self.ref_p[0], self.ref_p[1], -h)))
-        return Result(ACCEPTED)
+        return guided.takeoff(self, altitude_m)
 
     def land(self) -> Result:
         if self.armed and not self.flying:
@@ -667,89 +386,11 @@ class Navigator:
         self.speed = float(speed_mps)      # from the next leg on
         return Result(ACCEPTED)
 
-    def _fence_check_target(self, ned) -> str:
-        P = self.params
-        if not P.fence_enable:
-            return ""
-        if -ned[2] > P.fence_alt_max:
-            return f"{-ned[2]:.1f} m above FENCE_ALT_MAX {P.fence_alt_max:g} m"
-        r = math.hypot(ned[0], ned[1])
-        if r > P.fence_radius:
-            return f"{r:.0f} m from home, beyond FENCE_RADIUS {P.fence_radius:g} m"
-        return self.ex.fence.breach(ned[0], ned[1])
-
-    def _target_from(self, ned) -> tuple:
-        base = self.tasks[0].target if self.tasks and self.tasks[0].kind == "goto" else self.ref_p
-        return tuple(float(ned[i]) if ned[i] is not None and math.isfinite(ned[i]) else float(base[i])
-                     for i in range(3))
-
     def reposition(self, ned: tuple, yaw: float | None) -> Result:
-        if not self.flying or not self.armed:
-            return Result(TEMP_REJECTED, "Reposition: not flying (take off first)")
-        tgt = self._target_from(ned)
-        bad = self._fence_check_target(tgt)
-        if bad:
-            return Result(DENIED, f"Reposition: {bad}")
-        if tgt[2] > self.ground_z - 0.2:
-            return Result(DENIED, "Reposition: target at or below the ground")
-        yaw = yaw if yaw is not None and math.isfinite(yaw) else None
-        self._enter_guided_task(_Task("goto", tgt, yaw=yaw, radius=self.params.wp_radius))
-        return Result(ACCEPTED)
-
-    def _enter_guided_task(self, task: _Task) -> None:
-        if self.mode != Mode.GUIDED:
-            self._enter(Mode.GUIDED)
-        self.tasks.clear()
-        self.tasks.append(task)
+        return guided.reposition(self, ned, yaw)
 
     def set_position_target(self, ned: tuple | None, velocity: tuple | None, yaw: float | None) -> Result:
-        if self.mode != Mode.GUIDED:
-            return Result(DENIED, "Position target: only in GUIDED")
-        if not self.flying or not self.armed:
-            return Result(TEMP_REJECTED, "Position target: not flying (take off first)")
-        yaw = yaw if yaw is not None and math.isfinite(yaw) else None
-        has_p = ned is not None and any(c is not None and math.isfinite(c) for c in ned)
-        has_v = velocity is not None and all(c is not None and math.isfinite(c) for c in velocity)
-        head = self.tasks[0] if self.tasks else None
-        if has_p and not has_v:
-            tgt = self._target_from(ned)
-            bad = self._fence_check_target(tgt)
-            if bad:
-                return Result(DENIED, f"Position target: {bad}")
-            if head is not None and head.kind == "seek" and head.started:
-                head.target = tgt              # streamed targets: retarget smoothly, whatever the velocity
-                head.ref.set_target(tgt)
-                if yaw is not None:
-                    self._yaw_move = YawMove(self.t, self.ref_yaw, yaw, self.params.yaw_rate)
-                return Result(ACCEPTED)
-            self.tasks.clear()
-            self.tasks.append(_Task("seek", tgt, yaw=yaw))
-            return Result(ACCEPTED)
-        if not has_v:
-            return Result(DENIED, "Position target: neither a position nor a velocity")
-        P = self.params
-        vel = [float(c) for c in velocity]
-        vh = math.hypot(vel[0], vel[1])
-        if vh > self.speed:
-            vel[0], vel[1] = vel[0] * self.speed / vh, vel[1] * self.speed / vh
-        vel[2] = min(max(vel[2], -P.wp_speed_up), P.wp_speed_dn)
-        if has_p:
-            tgt = self._target_from(ned)
-            bad = self._fence_check_target(tgt)
-            if bad:
-                return Result(DENIED, f"Position target: {bad}")
-            task = _Task("track", (tgt, tuple(vel)), yaw=yaw)
-        else:
-            if head is not None and head.kind == "velocity":
-                head.target, head.t_start = tuple(vel), self.t
-                head.ref.target = list(vel)
-                if yaw is not None:
-                    self._yaw_move = YawMove(self.t, self.ref_yaw, yaw, P.yaw_rate)
-                return Result(ACCEPTED)
-            task = _Task("velocity", tuple(vel), yaw=yaw)
-        self.tasks.clear()
-        self.tasks.append(task)
-        return Result(ACCEPTED)
+        return guided.set_position_target(self, ned, velocity, yaw)
 
     # ---- missions
     def validate_item(self, item: MissionItem) -> MissionResult:
@@ -787,81 +428,13 @@ class Navigator:
         self.ex.params = params
         self.battery.set_params(params)
 
-    # ================================================================ failsafes
-    def _check_failsafes(self) -> None:
-        for ev in self.fs.check(self.t, self.params, self.battery.remaining_pct(), self._ekf_healthy,
-                                self._ekf_reasons, self.flying, self._est_p, self.ex.fence):
-            if isinstance(ev, Trigger):
-                self._failsafe(ev.key, ev.cause, ev.action)
-            elif ev.text:
-                self._say(ev.text, SEV_NOTICE)
-
-    def _failsafe(self, key: str, cause: str, action: FsAction) -> None:
-        """Announce and act.  An estimator failsafe whose action is RTL lands instead (returning needs a
-        good position estimate)."""
-        if not self.flying:
-            if self.armed and action != FsAction.NONE:
-                self._say(f"Failsafe: {cause}: disarming on the ground", SEV_CRITICAL)
-                self._do_disarm(None)
-            else:
-                self._say(f"Failsafe: {cause}", SEV_WARNING)
-            return
-        if action == FsAction.NONE:
-            self._say(f"Failsafe: {cause}: no action (disabled)", SEV_WARNING)
-        elif action == FsAction.CONTINUE and self.mode == Mode.AUTO:
-            self._say(f"Failsafe: {cause}: continuing mission", SEV_WARNING)
-        elif action == FsAction.LAND or (key == "ekf" and action != FsAction.CONTINUE):
-            if self.mode != Mode.LAND:
-                self._enter(Mode.LAND)
-            self._say(f"Failsafe: {cause}: landing", SEV_CRITICAL)
-        else:     # RTL, or CONTINUE outside AUTO
-            if self.mode not in (Mode.RTL, Mode.LAND):
-                self._enter(Mode.RTL)
-            self._say(f"Failsafe: {cause}: returning to launch", SEV_CRITICAL)
-
     # ================================================================ telemetry
     def landed_state(self) -> LandedState:
-        if not self.armed:
-            return LandedState.ON_GROUND
-        head = self.tasks[0] if self.tasks else None
-        if head is not None and head.kind == "takeoff":
-            return LandedState.TAKEOFF
-        if head is not None and head.kind == "land":
-            return LandedState.LANDING
-        return LandedState.IN_AIR if self.flying else LandedState.ON_GROUND
+        return status.landed_state(self)
 
     def status(self) -> VehicleStatus:
-        e = self._est_p
-        tgt = self._target_sp
-        head = self.tasks[0] if self.tasks else None
-        goal = head.target if head is not None and head.kind in ("goto", "takeoff", "seek") else tgt
-        if goal is not None:
-            dn, de = goal[0] - e[0], goal[1] - e[1]
-            dist, bearing = math.hypot(dn, de), math.atan2(de, dn)
-        else:
-            dist, bearing = 0.0, 0.0
-        healthy = self._ekf_healthy
-        bat = self.battery
-        present = _SENSORS | _CONTROL | _AHRS | _BATTERY | _PREARM | _GEOFENCE
-        enabled = present if self.params.fence_enable else present & ~_GEOFENCE
-        ok = self._prearm() is None
-        health = (_SENSORS if healthy else 0) | _CONTROL | (_AHRS if healthy else 0) | (
-            _BATTERY if bat.remaining_pct() >= self.params.batt_low_pct else 0) | (_PREARM if ok else 0) | (
-            0 if self.fs.fence_breached else _GEOFENCE)
-        return VehicleStatus(
-            t_us=int(round(self.t * 1e6)), armed=self.armed, mode=self.mode, landed_state=self.landed_state(),
-            position_ned=e, velocity_ned=self._est_v, attitude_q=self._est_q, rates_frd=self._est_w,
-            target_ned=tgt, wp_distance_m=dist, target_bearing_rad=bearing,
-            mission_seq=max(self.ex.seq, 0), mission_count=len(self.ex.items), mission_state=self.ex.state,
-            battery_remaining_pct=bat.remaining_pct(), battery_voltage_v=bat.voltage_v,
-            battery_current_a=bat.current_a, battery_consumed_wh=bat.consumed_wh,
-            ekf_healthy=healthy, ekf_flags=self._ekf_flags, ekf_variances=self._ekf_var,
-            sensors_present=present, sensors_enabled=enabled, sensors_health=health,
-            prearm_ok=ok, failsafe=self.fs.active, speed_mps=self.speed,
-            extra={"home": self.home, "battery_power_w": bat.power_w, "battery_consumed_mah": bat.consumed_mah,
-                   "camera_enabled": not self._camera_off})
+        return status.build_status(self)
 
     def drain_events(self) -> list[Event]:
         ev, self.events = self.events, []
         return ev
-

@@ -1,0 +1,173 @@
+"""What the vehicle flies: a queue of ``Task`` s, each started once (``start``) and stepped every control
+period (``step``) against the navigator's reference (``nav.ref_p``/``ref_v``/``ref_yaw``).
+
+Kinds: takeoff (spin-up, boost with the horizontal loop released, climb), goto (jerk-limited leg, reached in
+the acceptance radius), hold (stop, then hold; optionally for a duration), land (descent, final phase,
+touchdown), velocity (a GUIDED velocity, acceleration-limited), seek (a GUIDED position that may move),
+track (a GUIDED position with a feed-forward velocity).  The profiles are in ``profile``; the touchdown
+detector in ``touchdown``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..control.base import Setpoint
+from .profile import ZERO, Chain, Hold, Leg, Seek, Stop, VelocityTrack, YawMove
+
+SEV_INFO = 6
+LAND_CLAMP = 0.3           # m: the landing reference stops this far below the resting height
+
+
+@dataclass
+class Task:
+    kind: str                       # takeoff | goto | hold | land | velocity | seek | track
+    target: tuple | None = None     # NED
+    yaw: float | None = None        # rad, None keeps the heading
+    radius: float = 0.0             # m acceptance (goto)
+    duration: float = math.inf      # s (hold)
+    seq: int = -1                   # mission item to report reached on completion (goto/land/takeoff)
+    accel: float = 0.0              # m/s^2 (hold: stop deceleration; 0 = WPNAV_ACCEL)
+    started: bool = False
+    t_start: float = 0.0
+    phase: str = ""
+    ref: object = None
+    reached_at: float | None = None
+
+
+def start(nav, task: Task, t: float) -> None:
+    P = nav.params
+    k = task.kind
+    if task.yaw is not None:
+        nav._yaw_move = YawMove(t, nav.ref_yaw, task.yaw, P.yaw_rate)
+    if k == "goto":
+        a = nav.ref_p
+        if task.yaw is None and P.wp_yaw_behavior == 1 and task.target is not None:
+            dn, de = task.target[0] - a[0], task.target[1] - a[1]
+            if math.hypot(dn, de) > 1.0:
+                nav._yaw_move = YawMove(t, nav.ref_yaw, math.atan2(de, dn), P.yaw_rate)
+        if math.sqrt(sum(x * x for x in nav.ref_v)) > 1e-3:
+            stop = Stop(t, a, nav.ref_v, P.wp_accel)
+            leg = Leg(stop.t_end, stop.end, task.target, nav.speed, P.wp_speed_up, P.wp_speed_dn, P.wp_accel)
+            task.ref = Chain(stop, leg)
+        else:
+            task.ref = Leg(t, a, task.target, nav.speed, P.wp_speed_up, P.wp_speed_dn, P.wp_accel)
+    elif k == "hold":
+        acc = task.accel or P.wp_accel
+        task.ref = Stop(t, nav.ref_p, nav.ref_v, acc) if any(abs(x) > 1e-3 for x in nav.ref_v) \
+            else Hold(nav.ref_p)
+    elif k == "takeoff":
+        task.phase = "spinup"
+        nav._set_camera(True)
+    elif k == "land":
+        task.phase = "descent"
+        task.ref = VelocityTrack(t, nav.ref_p, nav.ref_v, P.wp_accel_z)
+        nav.touchdown.reset()
+    elif k == "velocity":
+        task.ref = VelocityTrack(t, nav.ref_p, nav.ref_v, P.wp_accel)
+        task.ref.target = list(task.target)
+    elif k == "seek":
+        task.ref = Seek(t, nav.ref_p, nav.ref_v, task.target, nav.speed, P.wp_speed_up, P.wp_speed_dn,
+                        P.wp_accel)
+    elif k == "track":
+        task.ref = None
+
+
+def step(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:
+    P = nav.params
+    k = task.kind
+    if k == "takeoff":
+        return _step_takeoff(nav, task, t)
+    if k == "land":
+        return _step_land(nav, task, t, tf)
+    if k == "track":
+        if t - task.t_start > P.guided_timeout:     # setpoints stopped: hold where it is
+            task.kind, task.started = "hold", False
+            return nav._emit(nav.ref_p, ZERO, ZERO, t), False
+        pos, vel = task.target
+        return nav._emit(pos, vel, ZERO, t), False
+    if k == "velocity" and t - task.t_start > P.guided_timeout:
+        task.ref.target = [0.0, 0.0, 0.0]
+    p, v, a = task.ref.at(t)
+    sp = nav._emit(p, v, a, t)
+    if k == "goto":
+        return sp, _goto_reached(nav, task, t)
+    if k == "hold":
+        done = t - task.t_start >= task.duration
+        if done and task.seq >= 0:
+            nav._reached(task.seq)
+        return sp, done
+    return sp, False
+
+
+def _goto_reached(nav, task: Task, t: float) -> bool:
+    if t < task.ref.t_end:
+        return False
+    e = nav._est_p
+    tg = task.target
+    dh = math.hypot(e[0] - tg[0], e[1] - tg[1])
+    dv = abs(e[2] - tg[2])
+    if dh <= task.radius and dv <= nav.params.wp_alt_tol:
+        if task.seq >= 0:
+            nav._reached(task.seq, dh, dv)
+        return True
+    return False
+
+
+def _step_takeoff(nav, task: Task, t: float) -> tuple[Setpoint | None, bool]:
+    P = nav.params
+    if task.phase == "spinup":
+        if t < nav.t_armed + P.takeoff_spinup:
+            return None, False
+        task.phase = "boost"
+        nav.flying = True
+        e = nav._est_p
+        nav.ref_p = (e[0], e[1], nav.ground_z)
+        nav.ref_yaw = nav._est_yaw
+        task.ref = Leg(t, nav.ref_p, (e[0], e[1], task.target[2]), 1.0, P.takeoff_speed, P.wp_speed_dn,
+                       P.takeoff_accel)
+        nav._say(f"Takeoff to {-task.target[2]:.1f} m", SEV_INFO)
+    p, v, a = task.ref.at(t)
+    e = nav._est_p
+    if task.phase == "boost":
+        if nav._height() >= P.boost_height:
+            task.phase = "climb"
+            task.target = (e[0], e[1], task.target[2])
+        else:    # horizontal position loop released: the setpoint follows the estimate
+            return nav._emit((e[0], e[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t), False
+    tg = task.target
+    sp = nav._emit((tg[0], tg[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t)
+    if t >= task.ref.t_end and abs(e[2] - tg[2]) <= P.wp_alt_tol:
+        if task.seq >= 0:
+            nav._reached(task.seq, math.hypot(e[0] - tg[0], e[1] - tg[1]), abs(e[2] - tg[2]))
+        return sp, True
+    return sp, False
+
+
+def _step_land(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:
+    P = nav.params
+    ref: VelocityTrack = task.ref
+    h_ref = nav.ground_z - ref.p[2]
+    if h_ref > P.land_final_height:
+        vz = min(P.land_speed_high,
+                 math.sqrt(P.land_speed ** 2 + 2.0 * P.wp_accel_z * 0.8 * (h_ref - P.land_final_height)))
+    else:
+        vz = P.land_speed
+        task.phase = "final"
+    ref.target = [0.0, 0.0, vz]
+    p, v, a = ref.at(t)
+    if p[2] > nav.ground_z + LAND_CLAMP:
+        ref.p[2] = nav.ground_z + LAND_CLAMP
+        p = (p[0], p[1], ref.p[2])
+    if not nav._camera_off and nav._height() < P.land_cam_off_height:
+        nav._set_camera(False)
+    sp = nav._emit(p, v, a, t)
+    # touchdown detection on the estimate
+    if not nav.touchdown.update(t, nav._est_p[2], nav._est_v[2], tf, P, task.phase == "final"):
+        return sp, False
+    seq = task.seq
+    nav._touchdown()
+    if seq >= 0:
+        nav._reached(seq, 0.0, 0.0)
+    return None, True
