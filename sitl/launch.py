@@ -30,6 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:      # not POSIX: no cross-process leases, the port check alone
+    fcntl = None
+
 from . import params as P
 from .analysis.trim import TrimError
 from .cliargs import ArgumentParser
@@ -65,25 +70,57 @@ def port_free(port: int) -> bool:
 
 _taken: set[int] = set()
 _taken_lock = threading.Lock()
+_leases: dict[int, int] = {}      # instance -> fd of its flock'ed lease file (held until released or exit)
+
+
+def _lease(n: int) -> tuple[bool, int | None]:
+    """Take instance n's lease (an exclusive flock on a per-user file under the temp dir, so concurrent
+    processes -- two test runs, campaign workers -- never pick the same instance; the kernel drops it when
+    the holder dies).  -> (free, fd); (True, None) when leases are unavailable (the port check decides)."""
+    if fcntl is None:
+        return True, None
+    try:
+        d = Path(tempfile.gettempdir()) / f"mars-heli-sitl-instances-{os.getuid()}"
+        d.mkdir(mode=0o700, exist_ok=True)
+        fd = os.open(d / f"{n}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError:
+        return True, None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False, None
+    return True, fd
 
 
 def free_instance(first: int = 100, last: int = 254) -> int:
     """Reserve an instance whose simulator port is free now (``release_instance`` it after the run): a random
-    start, and never one this process has handed out and not released (parallel runs in one process)."""
+    start, never one this process has handed out and not released (parallel runs in one process), nor one
+    another process holds the lease of (parallel runs in several processes)."""
     span = last - first + 1
     off = random.SystemRandom().randrange(span)
     with _taken_lock:
         for i in range(span):
             n = first + (off + i) % span
-            if n not in _taken and port_free(BASE_PORT + n):
+            if n in _taken:
+                continue
+            ok, fd = _lease(n)
+            if ok and port_free(BASE_PORT + n):
                 _taken.add(n)
+                if fd is not None:
+                    _leases[n] = fd
                 return n
+            if fd is not None:
+                os.close(fd)
     raise LaunchError(f"no free simulator port in tcp:{BASE_PORT + first}-{BASE_PORT + last}")
 
 
 def release_instance(n: int) -> None:
     with _taken_lock:
         _taken.discard(n)
+        fd = _leases.pop(n, None)
+        if fd is not None:
+            os.close(fd)
 
 
 def stop(procs, grace_s: float = STOP_GRACE_S) -> None:
