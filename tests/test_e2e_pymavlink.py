@@ -31,12 +31,11 @@ AUTO = 3
 
 
 def test_pymavlink_script_flies_the_mission(tmp_path):
-    inst = 40
     wall0 = time.monotonic()
-    with Sitl(inst, tmp_path) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         assert g.connect(60) == sitl.sysid
         hb = g.last["HEARTBEAT"]
-        assert hb.type == mav.MAV_TYPE_COAXIAL and hb.autopilot == mav.MAV_AUTOPILOT_GENERIC
+        assert hb.type == mav.MAV_TYPE_COAXIAL and hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
         home = g.home()
         rows = square_mission(home)
         assert g.upload(rows) == mav.MAV_MISSION_ACCEPTED

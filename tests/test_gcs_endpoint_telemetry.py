@@ -33,7 +33,7 @@ def rates(rig: Rig, seconds: float = 2.0) -> Counter:
 def test_heartbeat_identity_mode_and_armed_bit(rig):
     hb = rig.wait("HEARTBEAT")
     assert hb.type == M.MAV_TYPE_COAXIAL == 3
-    assert hb.autopilot == M.MAV_AUTOPILOT_GENERIC == 0
+    assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA == 3      # the ArduCopter personality
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & 128
     assert hb.custom_mode == Mode.LOITER == 5
@@ -91,7 +91,7 @@ def test_stream_contents_follow_the_status(rig):
     assert hud.alt == pytest.approx(JEZERO_HOME[2] + 3.0)
     nco = msgs["NAV_CONTROLLER_OUTPUT"]
     assert nco.wp_dist == 12 and nco.target_bearing == 90
-    assert msgs["EKF_STATUS_REPORT"].flags == 0x1FF
+    assert msgs["EKF_STATUS_REPORT"].flags == 0x1FF | M.ESTIMATOR_PRED_POS_HORIZ_ABS   # origin set: absolute too
     assert msgs["EKF_STATUS_REPORT"].pos_horiz_variance == pytest.approx(0.2)
     b = msgs["BATTERY_STATUS"]
     assert b.voltages[0] == 24600 and b.battery_remaining == 87 and b.energy_consumed == 126

@@ -230,6 +230,17 @@ class CommandHandler:
                 return r
         return self.nav.reposition((n, e, d), yaw)
 
+    def guided_item(self, item: Any) -> Result:
+        """A MISSION_ITEM with ``current`` 2 (goto its position) or 3 (change altitude only), as a reposition."""
+        if item.command != mavlink.MAV_CMD_NAV_WAYPOINT:
+            return Result(UNSUPPORTED, f"guided item: command {item.command} (only NAV_WAYPOINT 16)")
+        if item.current == 3:
+            lat = lon = math.nan
+        else:
+            lat, lon = item.x / 1e7, item.y / 1e7
+        return self._reposition(Cmd(mavlink.MAV_CMD_DO_REPOSITION, math.nan, 0.0, 0.0, math.nan, lat, lon,
+                                    float(item.z), int(item.frame), 0))
+
     def _get_home(self, cmd: Cmd) -> Result:
         self.telemetry.request(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         return Result(ACCEPTED)

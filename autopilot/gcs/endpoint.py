@@ -106,7 +106,8 @@ class GcsEndpoint:
         self.commands = CommandHandler(nav, lambda: self.home, self, self._takeoff_alt, params)
         self.missions = MissionProtocol(nav, self.mav, self.link.send, self.announce, self._send_mission_current,
                                         wall_clock, mission_timeout_s, mission_retries,
-                                        current_seq=lambda: int(self._vehicle_status().mission_seq))
+                                        current_seq=lambda: int(self._vehicle_status().mission_seq),
+                                        guided=self._guided_item)
         self.paramproto = ParamProtocol(params, self.mav, self.link.send, self.announce,
                                         pace=lambda: int(self._setting("param_pace")))
         params.on_change(self._param_changed)
@@ -224,6 +225,7 @@ class GcsEndpoint:
                 if isinstance(new, Home):
                     self.home = self.ctx.home = new
                 self._send_now("HOME_POSITION")
+                self._send_now("GPS_GLOBAL_ORIGIN")
             else:
                 log.warning("unknown navigator event %r", ev.kind)
 
@@ -264,6 +266,19 @@ class GcsEndpoint:
         self.link.send(self.mav.message_interval_encode(msg_id, us if us > 0 else -1))
         return us
 
+    def _data_stream(self, m: Any) -> None:
+        """REQUEST_DATA_STREAM (ArduPilot's stream groups, :data:`telemetry.DATA_STREAMS`): start_stop 1 with
+        a rate > 0 streams the group's messages at that rate (sim-time Hz), start_stop 0 or rate 0 stops them.
+        There is no answer in the protocol; an unknown group is announced once a second."""
+        names = tm.DATA_STREAMS.get(int(m.req_stream_id))
+        if names is None:
+            self._refuse("datastream", f"REQUEST_DATA_STREAM: stream {m.req_stream_id} unknown")
+            return
+        on = bool(m.start_stop) and m.req_message_rate > 0
+        interval = int(round(1e6 / m.req_message_rate)) if on else 0
+        for name in names:
+            self.schedule.set_interval(name, interval, self.t_us)
+
     # ---- receiving -----------------------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -297,6 +312,8 @@ class GcsEndpoint:
                 self._target_local(msg)
             elif name == "SET_POSITION_TARGET_GLOBAL_INT":
                 self._target_global(msg)
+            elif name == "REQUEST_DATA_STREAM":
+                self._data_stream(msg)
             else:
                 self.ignored += 1
         except Exception:
@@ -350,6 +367,16 @@ class GcsEndpoint:
             self.announce(M.MAV_SEVERITY_WARNING, result.text)
 
     # ---- guided setpoints ----------------------------------------------------------------------------
+    def _guided_item(self, item: MissionItem) -> Any:
+        """A guided mission item (``current`` 2 goto, 3 altitude only): in GUIDED only, as ArduCopter."""
+        from ..vehicle_api import MissionResult
+
+        if self._vehicle_status().mode != Mode.GUIDED:
+            return MissionResult(M.MAV_MISSION_ERROR, "not in GUIDED")
+        r = self.commands.guided_item(item)
+        self._status = None
+        return MissionResult(M.MAV_MISSION_ACCEPTED if r.code == ACCEPTED else M.MAV_MISSION_ERROR, r.text)
+
     def _refuse(self, key: str, text: str) -> None:
         now = self.wall_clock()
         if now - self._refusals.get(key, -math.inf) >= REFUSAL_REPEAT_S:
@@ -374,16 +401,30 @@ class GcsEndpoint:
         return (not t & 0b111, not t & 0b111000, not t & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 
     def _target_local(self, m: Any) -> None:
+        """Frames: LOCAL_NED 1 (from home), LOCAL_OFFSET_NED 7 (position offset from the vehicle, NED
+        velocity), BODY_NED 8 / BODY_OFFSET_NED 9 (offset and velocity in the heading frame: x forward, y right,
+        z down, as ArduCopter reads them)."""
         kind = "POS_TARGET_LOCAL"
         use_pos, use_vel, use_yaw = self._mask(m)
         pos = (m.x, m.y, m.z) if use_pos else None
-        if m.coordinate_frame == M.MAV_FRAME_LOCAL_OFFSET_NED and pos is not None:
-            n, e, d = (float(v) for v in self._vehicle_status().position_ned)
-            pos = (n + m.x, e + m.y, d + m.z)
-        elif m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
-            self._refuse(kind + "frame", f"{kind}: frame {m.coordinate_frame} not supported (1, 7)")
+        vel = (m.vx, m.vy, m.vz) if use_vel else None
+        frame = m.coordinate_frame
+        if frame in (M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+            st = self._vehicle_status()
+            n, e, d = (float(v) for v in st.position_ned)
+            if frame != M.MAV_FRAME_LOCAL_OFFSET_NED:
+                _, _, yaw = tm.quat_to_euler(st.attitude_q)
+                cy, sy = math.cos(yaw), math.sin(yaw)
+                if pos is not None:
+                    pos = (cy * m.x - sy * m.y, sy * m.x + cy * m.y, m.z)
+                if vel is not None:
+                    vel = (cy * m.vx - sy * m.vy, sy * m.vx + cy * m.vy, m.vz)
+            if pos is not None:
+                pos = (n + pos[0], e + pos[1], d + pos[2])
+        elif frame != M.MAV_FRAME_LOCAL_NED:
+            self._refuse(kind + "frame", f"{kind}: frame {frame} not supported (1, 7, 8, 9)")
             return
-        self._guided_target(kind, pos, (m.vx, m.vy, m.vz) if use_vel else None, m.yaw if use_yaw else None)
+        self._guided_target(kind, pos, vel, m.yaw if use_yaw else None)
 
     def _target_global(self, m: Any) -> None:
         kind = "POS_TARGET_GLOBAL"

@@ -19,6 +19,10 @@ Download: MISSION_REQUEST_LIST -> MISSION_COUNT (of a snapshot taken then) -> MI
 MISSION_REQUEST per item -> MISSION_ITEM_INT / MISSION_ITEM.  Requests are answered statelessly from the
 snapshot, so pipelined or repeated requests are fine; a client's final MISSION_ACK is optional.
 Clear: MISSION_CLEAR_ALL (type 255 = all three) -> MISSION_ACK.  MISSION_SET_CURRENT -> MISSION_CURRENT.
+
+Guided items (ArduPilot's convention, what MAVProxy's ``guided`` and ``changealt`` send): a MISSION_ITEM(_INT)
+of type MISSION with ``current`` 2 outside an upload is a GUIDED goto to its position, ``current`` 3 a change of
+the guided altitude only; answered with one MISSION_ACK (ACCEPTED, or ERROR with a STATUSTEXT saying why).
 """
 
 from __future__ import annotations
@@ -88,7 +92,8 @@ class MissionProtocol:
     def __init__(self, nav: VehicleCommands, mav: Any, send: Callable[[Any], None],
                  announce: Callable[[int, str], None], send_current: Callable[[], None],
                  wall_clock: Callable[[], float], timeout_s: float = 1.5, retries: int = 5,
-                 current_seq: Callable[[], int] = lambda: -1):
+                 current_seq: Callable[[], int] = lambda: -1,
+                 guided: Callable[[MissionItem], MissionResult] | None = None):
         self.nav = nav
         self.mav = mav
         self.send = send
@@ -98,6 +103,7 @@ class MissionProtocol:
         self.timeout_s = timeout_s
         self.retries = retries
         self.current_seq = current_seq
+        self.guided = guided
         self.upload: _Upload | None = None
         self.done: _Done | None = None
         self.snapshots: dict[int, list[MissionItem]] = {}
@@ -155,6 +161,9 @@ class MissionProtocol:
         self._item(item_from_float(m), partner, legacy=True)
 
     def _item(self, item: MissionItem, partner: tuple[int, int], legacy: bool) -> None:
+        if item.current in (2, 3) and item.mission_type == M.MAV_MISSION_TYPE_MISSION:
+            self._guided_item(item, partner)
+            return
         up = self.upload
         if up is None or up.partner != partner or up.mission_type != item.mission_type:
             d = self.done
@@ -179,6 +188,15 @@ class MissionProtocol:
             self._finish(up)
         else:
             self._request(up)
+
+    def _guided_item(self, item: MissionItem, partner: tuple[int, int]) -> None:
+        if self.guided is None:
+            self._ack(partner, M.MAV_MISSION_UNSUPPORTED, item.mission_type, "guided mission items not supported")
+            return
+        res = self.guided(item)
+        code = ACCEPTED if res.code == ACCEPTED else M.MAV_MISSION_ERROR
+        self._ack(partner, code, item.mission_type,
+                  "" if code == ACCEPTED else f"guided target refused: {res.text or _result_name(res.code)}")
 
     def _finish(self, up: _Upload) -> None:
         self.upload = None

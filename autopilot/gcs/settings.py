@@ -28,8 +28,10 @@ class GcsParams:
     rate_nav: float = param(4.0, "Hz", 0.0, 50.0, "SR_NAV_HZ", "VFR_HUD, NAV_CONTROLLER_OUTPUT (sim-time Hz)")
     rate_stat: float = param(2.0, "Hz", 0.0, 50.0, "SR_STAT_HZ",
                              "SYS_STATUS, EXTENDED_SYS_STATE, EKF_STATUS_REPORT (sim-time Hz)")
-    rate_slow: float = param(1.0, "Hz", 0.0, 10.0, "SR_SLOW_HZ", "BATTERY_STATUS, MISSION_CURRENT (sim-time Hz)")
-    rate_home: float = param(0.2, "Hz", 0.0, 10.0, "SR_HOME_HZ", "HOME_POSITION (sim-time Hz; also on change)")
+    rate_slow: float = param(1.0, "Hz", 0.0, 10.0, "SR_SLOW_HZ",
+                             "BATTERY_STATUS, MISSION_CURRENT, GPS_RAW_INT (sim-time Hz)")
+    rate_home: float = param(0.2, "Hz", 0.0, 10.0, "SR_HOME_HZ",
+                             "HOME_POSITION, GPS_GLOBAL_ORIGIN (sim-time Hz; also on change)")
     param_pace: int = param(4, "1/step", 1, 50, "GCS_PARAM_PACE",
                             "PARAM_VALUEs sent per control step while streaming the parameter list")
 
@@ -40,8 +42,8 @@ STREAM_GROUPS: dict[str, tuple[str, ...]] = {
     "rate_pos": ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
     "rate_nav": ("VFR_HUD", "NAV_CONTROLLER_OUTPUT"),
     "rate_stat": ("SYS_STATUS", "EXTENDED_SYS_STATE", "EKF_STATUS_REPORT"),
-    "rate_slow": ("BATTERY_STATUS", "MISSION_CURRENT"),
-    "rate_home": ("HOME_POSITION",),
+    "rate_slow": ("BATTERY_STATUS", "MISSION_CURRENT", "GPS_RAW_INT"),
+    "rate_home": ("HOME_POSITION", "GPS_GLOBAL_ORIGIN"),
 }
 HEARTBEAT_HZ = 1.0
 # takeoff height when a command gives none (NaN p7, PX4 AUTO.TAKEOFF): the navigator's TKOFF_ALT parameter

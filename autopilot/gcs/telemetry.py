@@ -1,10 +1,21 @@
 """Telemetry: MAVLink messages built from the navigator's :class:`VehicleStatus`, and their schedule.
 
+Personality: the vehicle speaks as ArduPilot's ArduCopter (HEARTBEAT autopilot MAV_AUTOPILOT_ARDUPILOTMEGA,
+type MAV_TYPE_COAXIAL, custom_mode = ArduCopter mode number), so MAVProxy, QGroundControl and MAVSDK decode
+its modes, arm state and health the way they do for ArduCopter (docs/design.md, "MAVLink personality").
+The vehicle has no GPS receiver but it has a map origin (home) and a filtered local position, hence a global
+position estimate: SYS_STATUS reports the MAV_SYS_STATUS_SENSOR_GPS bit (the bit MAVSDK, QGC and MAVProxy
+read as "global position") present, enabled and healthy exactly when the origin is set and the filter's
+horizontal position is healthy, and EKF_STATUS_REPORT adds POS_HORIZ_ABS then; the receiver itself is
+reported absent by GPS_RAW_INT (fix type NO_GPS, no satellites, accuracy unknown).  GPS_GLOBAL_ORIGIN
+gives the origin.
+
 Rates are in SIMULATION time (``t_us`` of ``GcsEndpoint.service``), as ArduPilot SITL does: at ``--speedup 0``
 a 10 Hz stream arrives faster than 10 Hz of wall time.  Defaults (Hz): HEARTBEAT 1; ATTITUDE,
 ATTITUDE_QUATERNION 10; LOCAL_POSITION_NED, GLOBAL_POSITION_INT 10; VFR_HUD, NAV_CONTROLLER_OUTPUT 4;
-SYS_STATUS, EXTENDED_SYS_STATE, EKF_STATUS_REPORT 2; BATTERY_STATUS, MISSION_CURRENT 1; HOME_POSITION 0.2
-(the SR_*_HZ parameters, :mod:`autopilot.gcs.settings`).  Each can be changed alone with
+SYS_STATUS, EXTENDED_SYS_STATE, EKF_STATUS_REPORT 2; BATTERY_STATUS, MISSION_CURRENT, GPS_RAW_INT 1;
+HOME_POSITION, GPS_GLOBAL_ORIGIN 0.2 (the SR_*_HZ parameters, :mod:`autopilot.gcs.settings`; ArduPilot's
+REQUEST_DATA_STREAM groups set them too, :data:`DATA_STREAMS`).  Each can be changed alone with
 MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE.  MISSION_ITEM_REACHED and
 STATUSTEXT are events; AUTOPILOT_VERSION is sent on request.
 
@@ -23,6 +34,8 @@ from ..vehicle_api import LandedState, Mode, VehicleStatus
 from .mavio import mavlink
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255     # 0.1.0 official
+VEHICLE_TYPE = mavlink.MAV_TYPE_COAXIAL
+AUTOPILOT_TYPE = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA           # the personality (module docstring)
 
 
 def quat_to_euler(q: tuple) -> tuple[float, float, float]:
@@ -36,13 +49,27 @@ def quat_to_euler(q: tuple) -> tuple[float, float, float]:
 
 
 class TelemetryContext:
-    """What the builders need besides the status: encoder, home, identity, capabilities."""
+    """What the builders need besides the status: encoder, home (the map origin: ``None`` = not set),
+    identity, capabilities."""
 
-    def __init__(self, mav: Any, home: Home, capabilities: int, uid: int):
+    def __init__(self, mav: Any, home: Home | None, capabilities: int, uid: int):
         self.mav = mav
         self.home = home
         self.capabilities = capabilities
         self.uid = uid
+
+
+# MAV_SYS_STATUS_SENSOR_GPS: what ground stations read as "global position" (MAVSDK's is_global_position_ok
+# is exactly present & enabled & healthy of this bit)
+SENSOR_GLOBAL_POSITION = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+EKF_POS_HORIZ_REL = mavlink.ESTIMATOR_POS_HORIZ_REL
+EKF_POS_HORIZ_ABS = mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
+
+
+def global_position_valid(c: TelemetryContext, s: VehicleStatus) -> bool:
+    """The vehicle has a global position estimate: the map origin is set and the filter is healthy with a
+    valid horizontal position (relative to the origin)."""
+    return c.home is not None and bool(s.ekf_healthy) and bool(int(s.ekf_flags) & EKF_POS_HORIZ_REL)
 
 
 def base_mode(status: VehicleStatus) -> int:
@@ -59,14 +86,16 @@ def system_status(status: VehicleStatus) -> int:
 
 
 def heartbeat(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
-    return c.mav.heartbeat_encode(mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_AUTOPILOT_GENERIC, base_mode(s),
-                                  int(s.mode), system_status(s))
+    return c.mav.heartbeat_encode(VEHICLE_TYPE, AUTOPILOT_TYPE, base_mode(s), int(s.mode), system_status(s))
 
 
 def sys_status(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
-    present = s.sensors_present | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    enabled = s.sensors_enabled | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    health = s.sensors_health | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if s.prearm_ok else 0)
+    gp = SENSOR_GLOBAL_POSITION
+    present = (s.sensors_present | mavlink.MAV_SYS_STATUS_PREARM_CHECK | gp) if c.home is not None else \
+        (s.sensors_present | mavlink.MAV_SYS_STATUS_PREARM_CHECK) & ~gp
+    enabled = (s.sensors_enabled | mavlink.MAV_SYS_STATUS_PREARM_CHECK | (present & gp))
+    health = (s.sensors_health & ~gp) | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if s.prearm_ok else 0) | (
+        gp if global_position_valid(c, s) else 0)
     return c.mav.sys_status_encode(present, enabled, health, 0, _u16(s.battery_voltage_v * 1000.0),
                                    _i16(s.battery_current_a * 100.0), _pct(s.battery_remaining_pct),
                                    0, 0, 0, 0, 0, 0)
@@ -103,6 +132,19 @@ def home_position(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
                                       0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_us))
 
 
+def gps_global_origin(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    """The origin of the local NED frame (home on the ground): lat/lon degE7, altitude mm (Mars areoid)."""
+    h = c.home
+    return c.mav.gps_global_origin_encode(_deg7(h.lat_deg), _deg7(h.lon_deg), _i32(h.alt_m * 1000.0), int(t_us))
+
+
+def gps_raw_int(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
+    """The GPS receiver: there is none on Mars (fix type NO_GPS, 0 satellites, position and accuracy unknown),
+    as ArduPilot reports an unconfigured GPS."""
+    return c.mav.gps_raw_int_encode(int(t_us), mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535, 65535,
+                                    65535, 0)
+
+
 def extended_sys_state(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
     return c.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(LandedState(s.landed_state)))
 
@@ -134,7 +176,8 @@ def mission_current(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
 
 def ekf_status_report(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
     v = [float(x) for x in s.ekf_variances] + [0.0] * 5
-    return c.mav.ekf_status_report_encode(int(s.ekf_flags) & 0xFFFF, v[0], v[1], v[2], v[3], v[4], 0.0)
+    flags = int(s.ekf_flags) | (EKF_POS_HORIZ_ABS if global_position_valid(c, s) else 0)
+    return c.mav.ekf_status_report_encode(flags & 0xFFFF, v[0], v[1], v[2], v[3], v[4], 0.0)
 
 
 def battery_status(c: TelemetryContext, s: VehicleStatus, t_us: int) -> Any:
@@ -159,10 +202,26 @@ BUILDERS: dict[str, Builder] = {
     "EXTENDED_SYS_STATE": extended_sys_state, "VFR_HUD": vfr_hud,
     "NAV_CONTROLLER_OUTPUT": nav_controller_output, "MISSION_CURRENT": mission_current,
     "EKF_STATUS_REPORT": ekf_status_report, "BATTERY_STATUS": battery_status,
-    "AUTOPILOT_VERSION": autopilot_version,
+    "AUTOPILOT_VERSION": autopilot_version, "GPS_RAW_INT": gps_raw_int, "GPS_GLOBAL_ORIGIN": gps_global_origin,
 }
 MSG_IDS: dict[int, str] = {getattr(mavlink, "MAVLINK_MSG_ID_" + n): n for n in BUILDERS}
 ON_REQUEST_ONLY = ("AUTOPILOT_VERSION",)
+
+# ArduPilot's REQUEST_DATA_STREAM groups (MAV_DATA_STREAM id -> the messages of ours it covers; what
+# MAVProxy's `set streamrate` and older ground stations use).  Groups with none of our messages (raw
+# sensors, RC channels, raw controller) are accepted and change nothing.  MAV_DATA_STREAM_ALL is the union.
+DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "NAV_CONTROLLER_OUTPUT",
+                                              "MISSION_CURRENT", "EXTENDED_SYS_STATE"),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
+}
+DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for names in DATA_STREAMS.values() for n in names)
 
 
 class Schedule:
