@@ -247,12 +247,25 @@ class ParamStore:
                     raise ValueError(str(exc)) from None
         self.on_change(listener)
 
+    def _snap(self, name: str, value: float) -> float:
+        """A value that is a range bound as float32 (what a PARAM_SET or a MAVProxy file carries: the wire
+        has no other way to say "the bound") is the bound itself, so the component's exact check accepts it."""
+        i = self._index.get(name)
+        if i is None or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return value
+        s = self._specs[i]
+        for b in (s.lo, s.hi):
+            if value != b and _f32(value) == _f32(b):
+                return float(b)
+        return value
+
     def check(self, name: str, value: float) -> str:
         """Why ``value`` is refused for ``name`` ("" when acceptable), the component's own validation of the
         value with the other current values included."""
         reason = self._check_range(name, value)
         if reason:
             return reason
+        value = self._snap(name, value)
         i = self._index[name]
         try:
             self._build(self._specs[i].component, {i: float(value)})
@@ -268,7 +281,8 @@ class ParamStore:
         s = self._specs[i]
         if not isinstance(value, (int, float)) or not math.isfinite(value):
             return f"{name}: value must be a finite number"
-        if not _f32(s.lo) <= value <= _f32(s.hi):
+        in_range = (value >= s.lo or _f32(value) == _f32(s.lo)) and (value <= s.hi or _f32(value) == _f32(s.hi))
+        if not in_range:
             return f"{name}={value:g} outside [{s.lo:g}, {s.hi:g}] {s.units}".rstrip()
         if s.integer and value != round(value):
             return f"{name}={value:g}: must be an integer"
@@ -276,6 +290,7 @@ class ParamStore:
 
     def set(self, name: str, value: float, save: bool = True) -> Change:
         """Range-check and apply one value; saved to :attr:`path` when set.  Never raises for a bad value."""
+        value = self._snap(name, value)
         reason = self.check(name, value)
         if reason:
             return Change(False, self._values[self._index[name]] if name in self._index else math.nan, reason)
@@ -346,7 +361,7 @@ class ParamStore:
             reason = self._check_range(name, value)
             if reason:
                 raise ParamFileError(f"{path}:{lineno}: {reason}")
-            pending[name] = value
+            pending[name] = self._snap(name, value)
         # component-level validation of the combined values before anything is applied
         by_component: dict[str, dict[int, float]] = {}
         for name, value in pending.items():

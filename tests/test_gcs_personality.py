@@ -149,3 +149,32 @@ def test_body_frame_targets_rotate_with_heading(rig):
 ])
 def test_mode_requests_clients_send(p1, p2, p3, want):
     assert decode_do_set_mode(p1, p2, p3).mode == want
+
+
+def test_every_range_bound_sent_as_float32_is_accepted(tmp_path):
+    """PARAM_SET and MAVProxy's `param load` carry float32: a bound rounded to float32 (on either side of the
+    exact bound) is the bound, on the vehicle's real table (it was refused for 32 bounds, e.g. LAND_DET_VZ's
+    0.01 and ARM_TILT_MAX's 45 deg)."""
+    import struct
+
+    from autopilot.params import vehicle_param_store
+
+    def f32(x):
+        return struct.unpack("<f", struct.pack("<f", x))[0]
+
+    st = vehicle_param_store()
+    tried = 0
+    for s in st._specs:
+        for b in (s.lo, s.hi):
+            if f32(b) == b or abs(b) > 3e38:
+                continue
+            r = st.set(s.name, f32(b), save=False)
+            # refused only by another parameter's constraint (e.g. EKF_IMU_DT <= the prediction step)
+            assert (r.ok and r.value == b) or "outside" not in r.reason, (s.name, b, r)
+            tried += r.ok
+    assert tried >= 20
+    f = tmp_path / "p.parm"                   # the same through a parameter file (MAVProxy `param load`)
+    f.write_text(f"LAND_DET_VZ,{f32(0.01)!r}\n")
+    st.load(str(f))
+    assert st.get("LAND_DET_VZ") == 0.01
+    assert not st.set("LAND_DET_VZ", 0.0099, save=False).ok          # a value really below is still refused
