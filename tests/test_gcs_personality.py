@@ -178,3 +178,18 @@ def test_every_range_bound_sent_as_float32_is_accepted(tmp_path):
     st.load(str(f))
     assert st.get("LAND_DET_VZ") == 0.01
     assert not st.set("LAND_DET_VZ", 0.0099, save=False).ok          # a value really below is still refused
+
+
+def test_sysid_thismav_tells_the_truth():
+    from test_gcs_endpoint_harness import gcs_store
+
+    store = gcs_store()
+    with Rig(store=store, sysid=8) as rig:                  # mars-sitl --instance 7
+        assert rig.wait("HEARTBEAT").get_srcSystem() == 8
+        rig.mav.param_request_read_send(8, 1, b"SYSID_THISMAV", -1)
+        pv = rig.wait("PARAM_VALUE", lambda m: m.param_id == "SYSID_THISMAV", steps=50)
+        assert pv.param_value == 8.0
+        rig.mav.param_set_send(8, 1, b"SYSID_THISMAV", 3.0, M.MAV_PARAM_TYPE_REAL32)
+        pv = rig.wait("PARAM_VALUE", lambda m: m.param_id == "SYSID_THISMAV", steps=50)
+        assert pv.param_value == 8.0                        # refused: PARAM_VALUE carries the value kept
+        assert any("system 8" in m.text for m in rig.received if m.get_type() == "STATUSTEXT")

@@ -75,6 +75,7 @@ REFUSAL_REPEAT_S = 1.0          # the same refusal of a streamed setpoint is ann
 STATUSTEXT_LEN = 50
 _PARAM_MSGS = frozenset(("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"))
 _SETTINGS_FIELDS = {f: GcsParams.__dataclass_fields__[f] for f in GcsParams.__dataclass_fields__}
+SYSID_PARAM = _SETTINGS_FIELDS["sysid"].metadata["mav_name"]
 
 
 class GcsEndpoint:
@@ -110,6 +111,10 @@ class GcsEndpoint:
                                         guided=self._guided_item)
         self.paramproto = ParamProtocol(params, self.mav, self.link.send, self.announce,
                                         pace=lambda: int(self._setting("param_pace")))
+        # SYSID_THISMAV tells the truth: the id in use (mars-sitl --instance N: 1 + N) is on the table, and
+        # a change while running is refused (the listener below) instead of showing an id the vehicle lacks
+        if SYSID_PARAM in params and params.get(SYSID_PARAM) != self.sysid:
+            params.set(SYSID_PARAM, float(self.sysid), save=False)
         params.on_change(self._param_changed)
 
         self._recent: dict[tuple, tuple[float, Result]] = {}
@@ -132,6 +137,9 @@ class GcsEndpoint:
     def _param_changed(self, spec: ParamSpec, value: float) -> None:
         if spec.component != "gcs":
             return
+        if spec.name == SYSID_PARAM and int(value) != self.sysid:
+            raise ValueError(f"this vehicle is system {self.sysid} (mars-sitl --instance N: 1 + N); the id "
+                             "cannot change while it runs")
         for fname, names in STREAM_GROUPS.items():
             if _SETTINGS_FIELDS[fname].metadata["mav_name"] == spec.name:
                 for n in names:
