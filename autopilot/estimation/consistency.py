@@ -10,7 +10,8 @@ core's estimate each control step and the filter's ``FilterRecord`` arrays:
   to NED, down component); ``est_heading_max_sigmas``: the largest |heading error| / sigma over the flight;
 - ``est_nees``: time-averaged NEES of tilt (dim 2), heading (1), velocity (3) and position (3) of the
   delayed filter state (the IMU point) against the truth at the same instant, with the matching block of
-  the covariance; ``est_nis``: time-averaged NIS per aiding source over its gated samples (each against
+  the covariance; ``est_nis``: time-averaged NIS per aiding source over its fused samples (the gate's
+  rejections are counted in ``innovation_rejects``, not averaged: they are what the gate is for) (each against
   its own dimension: range 1, flow 2, tilt 2, ground 3 (zero velocity), ground_rate 6 (with zero rate at
   rest), level 3).  Each entry
   ``{"value": v, "dim": d}``; a consistent filter has value ~ dim.
@@ -34,6 +35,14 @@ from .health import SOURCES
 TARGETS = {"est_tilt_rms_deg": 0.3, "est_vel_rms_mps": 0.03, "est_height_rms_m": 0.05,
            "est_pos_drift_pct": 1.0, "est_heading_max_sigmas": 3.0}
 NEES_BAND = (0.3, 3.0)          # x dimension
+# Not judged per seed (reported; the heading NEES is judged pooled):
+# - heading NEES: the heading error of one flight is dominated by a single random draw, the yaw-rate bias
+#   error the alignment leaves, so its time average is close to chi-square with ONE degree of freedom: a
+#   perfectly consistent filter has P(< 0.3) = 0.42 per flight.  Per flight the heading is judged by the 3-sigma
+#   bound over the whole flight (est_heading_max_sigmas); the NEES band applies to the mean over seeds.
+# - ground / ground_rate NIS: zero velocity is a pseudo-measurement, exact in truth (the feet do not slide),
+#   so its expected NIS is tr(H P H^T S^-1) < dim and falls toward 0 as repeated updates shrink P below R.
+UNJUDGED_PER_SEED = {"est_nees": ("heading",), "est_nis": ("ground", "ground_rate")}
 NEES_GROUPS = (("tilt", 2), ("heading", 1), ("velocity", 3), ("position", 3))
 
 
@@ -129,7 +138,7 @@ def figures(t: np.ndarray, truth: np.ndarray, est: np.ndarray, rec: dict, r_imu)
     src, dim, res, val = rec["fu_src"], rec["fu_dim"], rec["fu_result"], rec["fu_nis"]
     for i, name in enumerate(SOURCES):
         for d in np.unique(dim[src == i]):
-            sel = (src == i) & (dim == d) & (res >= 0) & np.isfinite(val)   # gated (time-check refusals apart)
+            sel = (src == i) & (dim == d) & (res == 1) & np.isfinite(val)   # fused samples
             if sel.any():
                 # ground aiding: zero velocity (3) and, at rest, with zero rate (6): apart
                 key = "ground_rate" if (name == "ground" and d == 6) else name
@@ -139,8 +148,9 @@ def figures(t: np.ndarray, truth: np.ndarray, est: np.ndarray, rec: dict, r_imu)
     return out
 
 
-def judge(fig: dict) -> list[str]:
-    """The targets one flight misses (empty: all met)."""
+def judge(fig: dict, pooled: bool = False) -> list[str]:
+    """The targets one flight (``pooled``: the pooled figures) misses (empty: all met).  Per seed, heading
+    NEES and the ground pseudo-measurements' NIS are reported, not judged (``UNJUDGED_PER_SEED``)."""
     bad = []
     for k, lim in TARGETS.items():
         v = fig.get(k)
@@ -149,6 +159,8 @@ def judge(fig: dict) -> list[str]:
     lo, hi = NEES_BAND
     for kind in ("est_nees", "est_nis"):
         for name, e in (fig.get(kind) or {}).items():
+            if not pooled and name in UNJUDGED_PER_SEED.get(kind, ()):
+                continue
             r = e["value"] / e["dim"]
             if not (lo <= r <= hi):
                 bad.append(f"{kind}.{name} {e['value']:.3g} outside [{lo * e['dim']:.3g}, {hi * e['dim']:.3g}]")
@@ -191,6 +203,9 @@ def pooled(rows: list[dict]) -> dict:
             out[kind][n] = _entry(np.mean([e["value"] for e in es]), es[0]["dim"])
     out["seeds_passing"] = sum(1 for r in rows if not r["misses"])
     out["seeds"] = len(rows)
+    out["misses"] = [m for m in judge({"est_nees": {"heading": out["est_nees"]["heading"]}} if
+                                      "heading" in out["est_nees"] else {}, pooled=True)
+                     if m.startswith("est_nees")]
     return out
 
 
@@ -242,7 +257,8 @@ def run(scenario: str = "complex-gust", seeds=range(10), workers: int = 1, sets=
     pool_ = pooled(rows)
     return {"scenario": scenario, "feedback": "ekf", "controller": "nonlinear", "duration_s": duration,
             "sets": list(sets), "ekf_overrides": dict(ekf or {}), "targets": TARGETS, "nees_band": NEES_BAND,
-            "per_seed": rows, "pooled": pool_, "pass": pool_["seeds_passing"] == pool_["seeds"]}
+            "per_seed": rows, "pooled": pool_,
+            "pass": pool_["seeds_passing"] == pool_["seeds"] and not pool_["misses"]}
 
 
 def _kv(items: list[str], what: str) -> dict:
@@ -295,6 +311,8 @@ def main(argv=None) -> int:
         for r in res["per_seed"]:
             for m in r["misses"]:
                 print(f"seed {r['seed']}: {m}")
+        for m in res["pooled"]["misses"]:
+            print(f"pooled: {m}")
         print("PASS" if res["pass"] else f"FAIL ({res['pooled']['seeds'] - res['pooled']['seeds_passing']} of "
               f"{res['pooled']['seeds']} seeds miss a target)")
     return 0

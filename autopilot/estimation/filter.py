@@ -66,6 +66,8 @@ class EstimatorError(RuntimeError):
 
 
 _RANGE, _FLOW, _TILT = 0, 1, 2
+_EV_GROUND, _EV_REST, _EV_CAMERA, _EV_TCHK = 5, 6, 7, 8      # record.EV_* (not imported: hot module)
+_BG_SD_FLOOR = 1e-5     # rad/s: EkfParams.gyr_bias_init_sd's lower bound
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -107,8 +109,25 @@ class NavFilter:
         self._aligned = False
         self._at_rest: bool | None = None     # None: follow on_ground (nobody said otherwise)
         self._camera = True
+        self._rec = None                      # FilterRecord (record.py) or None
 
     # ------------------------------------------------------------------ setup
+    def attach_record(self, record) -> None:
+        """Record every input, fusion and (at the record's rate) the filter state into ``record`` (a
+        ``record.FilterRecord``) from now on; attach before ``reset`` for a replayable record.  Reading
+        only: the flight is the same bit for bit."""
+        from .record import params_dict
+
+        record.params = params_dict(self.p)
+        record.gravity = self.gravity
+        record.time_checks = self._time_checks
+        self._rec = record
+
+    @property
+    def record(self):
+        """The attached ``FilterRecord`` (None: not recording)."""
+        return self._rec
+
     def reset(self, t_us: int, position_ned=(0.0, 0.0, 0.0), yaw: float = 0.0,
               quaternion=None) -> None:
         """Start (or restart) at ``t_us`` with the centre of mass at ``position_ned`` (m) at rest and
@@ -121,6 +140,10 @@ class NavFilter:
             raise EstimatorError(f"position_ned must be 3 finite numbers, got {position_ned!r}")
         if not math.isfinite(yaw):
             raise EstimatorError(f"yaw must be finite, got {yaw!r}")
+        if self._rec is not None:
+            qr = (0.0, math.nan, math.nan, math.nan, math.nan) if quaternion is None else \
+                (1.0, *(float(v) for v in np.asarray(quaternion, dtype=float).reshape(-1)[:4]))
+            self._rec.events.append(("reset", int(t_us), *(float(v) for v in pos), float(yaw), *qr))
         self._t0 = int(t_us)
         self._pos0 = pos
         self._yaw0 = float(yaw)
@@ -151,10 +174,15 @@ class NavFilter:
         self._t_filter = self._t0
         self._t_aligned = self._t0
         self._src = {name: SourceCounters() for name in SOURCES}
+        self._src_idx = {id(c): i for i, c in enumerate(self._src.values())}   # counters -> SOURCES index
+        self._bg_align_sd = None
+        self._touch_us = -math.inf
+        self._settle_us = self.p.gnd_settle * 1e6
         self._imu_n = self._imu_irregular = self._imu_dropped = 0
         self._tc = CameraTimeCheck(self.p, self._time_checks)
         self._align_n = 0
         self._align_sum = np.zeros(6)
+        self._align_sq = np.zeros(3)        # sum of squared gyro (the bias prior from the alignment)
         self._align_tilt: tuple[float, float] | None = None
         self._gnd_acc = np.zeros(8)         # ground aiding: t_end, sum dt, sum dang, sum dvel
         self._reset_done = True
@@ -169,7 +197,9 @@ class NavFilter:
             self._set_initial(q / n, np.zeros(3))
             self._aligned = True
 
-    def _set_initial(self, q: np.ndarray, bg: np.ndarray) -> None:
+    def _set_initial(self, q: np.ndarray, bg: np.ndarray, bg_sd: np.ndarray | None = None) -> None:
+        """Nominal state and covariance at the start; ``bg_sd`` (rad/s, per axis): the gyro-bias 1 sigma the
+        alignment leaves (None: ``gyr_bias_init_sd``, for starts without an alignment)."""
         p = self.p
         xn = self._xn
         xn[6:10] = q
@@ -180,6 +210,8 @@ class NavFilter:
         xn[13:16] = 0.0
         sd = np.array([p.pos_init_sd] * 3 + [p.vel_init_sd] * 3 + [p.tilt_init_sd] * 2 + [p.yaw_init_sd]
                       + [p.gyr_bias_init_sd] * 3 + [p.acc_bias_init_sd] * 3)
+        if bg_sd is not None:
+            sd[9:12] = bg_sd
         self._ekf.P = np.diag(sd * sd)
         self._out[0:10] = xn[0:10]
         K.replay_output(self._raw, self._rmeta, self._out, xn, self._kc, float(self._t_now))
@@ -197,6 +229,8 @@ class NavFilter:
     @time_checks.setter
     def time_checks(self, on: bool) -> None:
         self._time_checks = bool(on)
+        if self._rec is not None:
+            self._rec.events.append(("flag", _EV_TCHK, int(self._t_now) if self._reset_done else 0, float(on)))
         if self._reset_done:
             self._tc.enabled = self._time_checks
 
@@ -204,6 +238,11 @@ class NavFilter:
         """The flight software's belief that the vehicle rests on the ground (from now): enables
         inclinometer leveling, accelerometer leveling and zero-velocity / zero-rate aiding."""
         on_ground = bool(on_ground)
+        if on_ground and not self._on_ground and self._reset_done:
+            self._touch_us = self._t_now          # a touchdown: ground aiding waits gnd_settle
+        if self._rec is not None:
+            self._rec.events.append(("flag", _EV_GROUND, int(self._t_now) if self._reset_done else 0,
+                                     float(on_ground)))
         if on_ground != self._on_ground:
             self._on_ground = on_ground
             if self._reset_done:
@@ -216,6 +255,9 @@ class NavFilter:
         feet) zero velocity, leveling and the inclinometer stay, zero rate does not.  Until this is first
         called, "at rest" follows ``set_on_ground``."""
         at_rest = bool(at_rest)
+        if self._rec is not None:
+            self._rec.events.append(("flag", _EV_REST, int(self._t_now) if self._reset_done else 0,
+                                     float(at_rest)))
         if at_rest != self._at_rest:
             self._at_rest = at_rest
             if self._reset_done:
@@ -225,6 +267,9 @@ class NavFilter:
         """Camera samples are used only while enabled (Ingenuity ignored them in the final descent).
         Re-enabling restarts the camera time checks' references (a new stream)."""
         enabled = bool(enabled)
+        if self._rec is not None:
+            self._rec.events.append(("flag", _EV_CAMERA, int(self._t_now) if self._reset_done else 0,
+                                     float(enabled)))
         if enabled and not self._camera and self._reset_done:
             self._tc.restart()
         self._camera = enabled
@@ -234,6 +279,8 @@ class NavFilter:
         """Take one sample (ImuSample, RangeSample, FlowSample, TiltSample) in arrival order."""
         # 500 Hz: the aligned IMU path inline (no method call, the kernel's arrays from one prebuilt
         # tuple); other samples through a type -> method table built by reset()
+        if self._rec is not None:
+            self._rec.events.append(sample)
         if type(sample) is ImuSample and self._aligned:
             self._imu_n += 1
             t_us, g, a = sample
@@ -281,6 +328,7 @@ class NavFilter:
         self._t_now = s.t_us
         self._align_sum[0:3] += s.gyro
         self._align_sum[3:6] += s.accel
+        self._align_sq += np.square(s.gyro)
         self._align_n += 1
         self._out[10:13] = np.asarray(s.gyro) - self._align_sum[0:3] / self._align_n
         if self._align_n * self.p.imu_dt < self.p.align_time:
@@ -292,7 +340,19 @@ class NavFilter:
             f = m[3:6]
             roll = math.atan2(-f[1], -f[2])
             pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
-        self._set_initial(quat_from_euler(roll, pitch, self._yaw0), m[0:3])
+        # gyro-bias prior: the variance of the alignment's own mean gyro (sample variance / n), not a fixed
+        # guess; floored at the parameter's lower bound (a noiseless IMU would otherwise pin the bias)
+        n = self._align_n
+        var = np.maximum(self._align_sq / n - m[0:3] ** 2, 0.0) * (n / max(n - 1, 1))
+        bg_sd = np.maximum(np.sqrt(var / n), _BG_SD_FLOOR)
+        self._bg_align_sd = bg_sd
+        self._set_initial(quat_from_euler(roll, pitch, self._yaw0), m[0:3],
+                          bg_sd if self.p.gyr_bias_align >= 0.5 else None)
+        if self._align_tilt is not None and self.p.gyr_bias_align >= 0.5:
+            # levelled on the inclinometer: roll / pitch are as good as its reading (not tilt_init_sd, which
+            # is the accelerometer leveling's, with an unknown accelerometer bias)
+            P = self._ekf.P
+            P[6, 6] = P[7, 7] = self.p.tilt_noise ** 2
         self._aligned = True
         self._t_filter = self._t_aligned = s.t_us
         # the first stored IMU sample starts after the alignment instant
@@ -380,7 +440,7 @@ class NavFilter:
         # ExtendedKalmanFilter keeps P (updated in place)
         while step(dbuf, dm, t_lim, d, xn, kc, noise, F, Q, ekf.P, T):
             self._t_filter = int(d[0])
-            if self._ground_at(d[0]):
+            if self._ground_at(d[0]) and d[0] >= self._touch_us + self._settle_us:
                 g = self._gnd_acc
                 g[0] = d[0]
                 g[1:8] += d[1:8]
@@ -400,6 +460,8 @@ class NavFilter:
                 else:
                     self._fuse_tilt(s)
             stepped = True
+            if self._rec is not None:
+                self._rec.step(self._t_filter, xn, ekf.P)
         if stepped:
             K.replay_output(self._raw, self._rmeta, self._out, self._xn, self._kc, float(self._t_filter))
 
@@ -423,8 +485,12 @@ class NavFilter:
         if m is None:
             src.invalid += 1
             return False
-        ratio, _ = self._gate(m, gate)
-        if not ratio <= 1.0:
+        ratio, sd = self._gate(m, gate)
+        ok = ratio <= 1.0
+        if self._rec is not None:
+            self._rec.fusion(t_us, self._src_idx[id(src)], int(ok), ratio,
+                             K.innovation_nis(self._ekf.P, m.H, m.R, m.innovation), m.innovation, sd)
+        if not ok:
             src.reject(ratio)
             return False
         self._update(m)
@@ -436,7 +502,12 @@ class NavFilter:
         src = self._src["ground"]
         src.samples += 1
         dt = d[1]
-        m = stationary.model(self._xn, d[2:5] / dt, self._st_cfg, rate=self._rest_at(d[0]))
+        at_rest = self._rest_at(d[0])
+        # at rest: zero velocity and zero rate; armed on the feet (the take-off transient: thrust rising past
+        # the weight, the vehicle starting to climb while the flight software still says "on the ground"):
+        # zero horizontal velocity alone, and no accelerometer leveling (the specific force is not gravity)
+        m = stationary.model(self._xn, d[2:5] / dt, self._st_cfg) if at_rest else \
+            stationary.model_horizontal(self._xn, self._st_cfg)
         if not self._fuse(src, m, self.p.gnd_gate, d[0]) \
                 and src.consecutive >= self.p.rej_max:
             # told "on the ground" but the velocity estimate disagrees persistently (landed on a drifted
@@ -448,6 +519,10 @@ class NavFilter:
             P[3:6, 3:6] = np.eye(3) * self.p.zvel_noise ** 2
             src.resets += 1
             src.consecutive = 0
+            if self._rec is not None:
+                self._rec.resets.append((float(d[0]), 3, 1))
+        if not at_rest:
+            return
         lvl = self._src["level"]
         lvl.samples += 1
         self._fuse(lvl, leveling.model(self._xn, d[5:8] / dt, self._lvl_cfg), self.p.gnd_gate, d[0])
@@ -467,10 +542,18 @@ class NavFilter:
             P[2, 2] = self.p.rng_noise ** 2
             src.resets += 1
             src.consecutive = 0
+            if self._rec is not None:
+                self._rec.resets.append((float(s.t_us), 0, 0))
 
     def _fuse_tilt(self, s: TiltSample) -> None:
         src = self._src["tilt"]
-        if not self._ground_at(s.t_us):
+        if not self._ground_at(s.t_us) or s.t_us < self._touch_us + self._settle_us:
+            src.invalid += 1
+            return
+        # the reading's error is mostly a turn-on bias, which repeated fusion would not average away: fuse it
+        # only while the filter's own roll or pitch sigma exceeds the reading's (body x / y attitude error)
+        P = self._ekf.P
+        if max(P[6, 6], P[7, 7]) <= self.p.tilt_noise ** 2:
             src.invalid += 1
             return
         self._fuse(src, tilt.model(self._xn, s.roll, s.pitch, self._tilt_cfg), self.p.tilt_gate, s.t_us)
@@ -505,9 +588,16 @@ class NavFilter:
             src.invalid += 1
             return
         ratio, sf = self._gate(m, p.flow_gate)
+        rec = self._rec
         if self._tc.enabled:
             if not self._tc.on_fusion(self._consistency(s, m, sf, th, t0, t1), s.t_us):
+                if rec is not None:
+                    rec.fusion(t_mid, 1, -1, ratio, K.innovation_nis(self._ekf.P, m.H, m.R, m.innovation),
+                               m.innovation, sf)
                 return
+        if rec is not None:
+            rec.fusion(t_mid, 1, int(ratio <= 1.0), ratio, K.innovation_nis(self._ekf.P, m.H, m.R, m.innovation),
+                       m.innovation, sf)
         if not ratio <= 1.0:
             src.reject(ratio)
             return
@@ -527,6 +617,8 @@ class NavFilter:
     def output(self) -> NavOutput:
         """High-rate state at the newest IMU sample (centre of mass)."""
         o = self._out.copy()
+        if self._rec is not None:
+            self._rec.events.append(o)
         # tuple.__new__ directly: NavOutput(...) goes through the namedtuple's Python-level __new__
         return _new_tuple(NavOutput, (o[13:16], o[16:19], o[6:10], o[10:13]))
 
@@ -568,7 +660,8 @@ class NavFilter:
             reasons.append("flow")
         if gnd_req and not gnd_ok:
             reasons.append("ground")
-        if gnd_req and not lvl_ok:
+        lvl_req = gnd_req and self._rest_at(t)          # leveling is fused at rest only
+        if lvl_req and not lvl_ok:
             reasons.append("level")
         if self._tc.fault:
             reasons.append("camera_time")
@@ -583,7 +676,7 @@ class NavFilter:
             t_us=int(self._t_now), aligned=self._aligned, on_ground=self._on_ground,
             camera_enabled=self._camera, healthy=not reasons, reasons=tuple(reasons),
             range=src["range"].snapshot(rng_ok, rng_req), flow=src["flow"].snapshot(flow_ok, flow_req),
-            tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req), level=src["level"].snapshot(lvl_ok, gnd_req),
+            tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req), level=src["level"].snapshot(lvl_ok, lvl_req),
             time_checks=self._tc.snapshot(),
             imu=ImuStatus(self._imu_n, self._imu_irregular, self._imu_dropped),
-            cov_diag=diag, filter_t_us=int(t))
+            cov_diag=diag, filter_t_us=int(t), heading_aided=False)

@@ -46,6 +46,10 @@ class EstimatorStatus(NamedTuple):
     imu: ImuStatus
     cov_diag: np.ndarray         # (15,) error-state variances: dp, dv, dtheta, dbg, dba (SI)
     filter_t_us: int             # time of the delayed filter state (fusion horizon)
+    # heading has no aiding source (no magnetometer, no landmarks): it is dead-reckoned from the reset yaw
+    # on the gyro, its variance grows, and it is reported as unaided (PX4 EKF2 says the same of a yaw
+    # without a magnetometer or GNSS yaw); the zero-rate aiding at rest observes the yaw-rate bias, not heading
+    heading_aided: bool = False
 
     def innovation_rejects(self) -> dict[str, int]:
         """Innovation-gate rejects per source (plus camera samples rejected by the time checks)."""

@@ -385,6 +385,47 @@ def gate_ratio(P, H, R, y, gate, sdiag):
 
 
 @njit(cache=True)
+def innovation_nis(P, H, R, y):
+    """Normalised innovation squared y^T S^-1 y, S = H P H^T + R (m <= 6; Cholesky; inf if S is not
+    positive definite).  For the flight record; reads only."""
+    m, n = H.shape
+    PH = np.zeros((n, m))
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for j in range(n):
+                h = H[a, j]
+                if h != 0.0:
+                    acc += P[i, j] * h
+            PH[i, a] = acc
+    L = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1):
+            acc = R[a, b]
+            for i in range(n):
+                h = H[a, i]
+                if h != 0.0:
+                    acc += h * PH[i, b]
+            for k in range(b):
+                acc -= L[a, k] * L[b, k]
+            if a == b:
+                if not acc > 0.0:
+                    return math.inf
+                L[a, a] = math.sqrt(acc)
+            else:
+                L[a, b] = acc / L[b, b]
+    z = np.zeros(m)
+    nis = 0.0
+    for a in range(m):
+        acc = y[a]
+        for k in range(a):
+            acc -= L[a, k] * z[k]
+        z[a] = acc / L[a, a]
+        nis += z[a] * z[a]
+    return nis
+
+
+@njit(cache=True)
 def boxplus(xn, dx):
     """xn <- xn [+] dx: additive for p, v, biases; q <- q (x) Exp(dtheta) (never a quaternion difference)."""
     for i in range(3):

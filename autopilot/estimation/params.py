@@ -60,13 +60,21 @@ class EkfParams:
     vel_init_sd: float = _p(0.05, "m/s", 1e-4, 10.0, "tuning: at rest on the ground", "VEL_I_SD")
     tilt_init_sd: float = _p(3.0 * _DEG, "rad", 1e-4, 1.0, "tuning: accel leveling with an unknown accel bias",
                              "TILT_I_SD")
-    yaw_init_sd: float = _p(1.0 * _DEG, "rad", 1e-4, 3.2, "tuning: heading given at reset (no magnetometer)",
-                            "YAW_I_SD")
+    yaw_init_sd: float = _p(0.05 * _DEG, "rad", 1e-5, 3.2,
+                            "tuning: heading given at reset (no magnetometer).  The SITL hands the true heading "
+                            "to reset, so its error there is nil; 1 deg (the value before issue 13) made the "
+                            "heading NEES 0.02-0.1 (sigma 1.2 deg against errors of 0.2-0.9 deg); a vehicle "
+                            "told its heading by an operator needs that operator's figure here", "YAW_I_SD")
     gyr_bias_init_sd: float = _p(1.0e-3, "rad/s", 1e-5, 1.0,
                                  "tuning: after removing the mean gyro over align_time at rest (white noise "
                                  "1.2e-4 rad/s) with margin; looser lets a lift-off transient move the "
                                  "unobservable yaw-rate bias (0.01 gave 2 deg heading error in complex-gust)",
                                  "GB_I_SD")
+    gyr_bias_align: float = _p(1.0, "bool", 0.0, 1.0,
+                               "design: 1 = the gyro-bias prior after a ground alignment is the variance of the "
+                               "alignment's own mean gyro (sample variance / n per axis, ~0.1 mrad/s after 1 s); "
+                               "0 = gyr_bias_init_sd (issue 13: that 1 mrad/s let flow updates move the "
+                               "unobservable yaw-rate bias and heading)", "GB_ALIGN")
     acc_bias_init_sd: float = _p(0.3, "m/s^2", 1e-4, 5.0, "data: zero-g offset up to 40 mg (0.39 m/s^2)",
                                  "AB_I_SD")
     # --- mounting (body FRD, from the centre of mass; the filter navigates the IMU point)
@@ -132,18 +140,30 @@ class EkfParams:
                                 "tuning: this many sequence failures within tchk_window latch a time fault",
                                 "TC_SEQ_N")
     # --- inclinometer (ground only)
-    tilt_noise: float = _p(0.1 * _DEG, "rad", 1e-5, 0.5, "estimate: two-axis inclinometer", "TILT_NOISE")
+    tilt_noise: float = _p(0.112 * _DEG, "rad", 1e-5, 0.5,
+                           "estimate: two-axis inclinometer, turn-on bias 0.1 deg and noise 0.05 deg per axis "
+                           "(RSS); the bias does not average out, so the filter fuses a reading only while its "
+                           "own tilt sigma exceeds this (issue 13: fusing every 10 Hz sample gave tilt NEES 8)",
+                           "TILT_NOISE")
     tilt_gate: float = _p(5.0, "sigma", 1.0, 100.0, "tuning", "TILT_GATE")
     # --- ground aiding (accel leveling, zero velocity, zero rate; only while told on ground)
-    lvl_acc_noise: float = _p(0.05, "m/s^2", 1e-4, 5.0,
-                              "tuning: mean accel over gnd_period, vibration with rotors spinning", "LVL_NOISE")
-    zvel_noise: float = _p(0.02, "m/s", 1e-4, 5.0, "tuning: feet on regolith", "ZVEL_NOISE")
-    zrate_noise: float = _p(1.0e-3, "rad/s", 1e-5, 1.0, "tuning: mean gyro over gnd_period on the ground (white "
-                            "noise alone 3.9e-4 at 0.1 s), x2.5 for vibration",
+    lvl_acc_noise: float = _p(0.008, "m/s^2", 1e-4, 5.0,
+                              "tuning: mean accel over gnd_period at rest: white noise 1.77e-3/sqrt(0.1 s) = "
+                              "5.6e-3, x1.4 (0.05 before issue 13: level NIS 0.05 against 3); fused at rest only",
+                              "LVL_NOISE")
+    zvel_noise: float = _p(0.002, "m/s", 1e-4, 5.0,
+                           "tuning: feet on regolith (0.02 before issue 13: zero-velocity NIS 0.001 against 2-3)",
+                           "ZVEL_NOISE")
+    zrate_noise: float = _p(5.0e-4, "rad/s", 1e-5, 1.0, "tuning: mean gyro over gnd_period on the ground (white "
+                            "noise alone 3.9e-4 at 0.1 s), x1.3 (1e-3 before issue 13)",
                             "ZRATE_NOISE")
     gnd_period: float = _p(0.1, "s", 0.01, 1.0,
                            "tuning: ground aiding fused on means over this interval (EKF2 fuses zero "
                            "velocity at a few Hz)", "GND_PERIOD")
+    gnd_settle: float = _p(0.3, "s", 0.0, 5.0,
+                           "tuning: after a touchdown no ground aiding (zero velocity, leveling, inclinometer) "
+                           "for this long (the legs' bounce: first interval after contact NIS ~10^2, issue 13)",
+                           "GND_SETTLE")
     gnd_gate: float = _p(5.0, "sigma", 1.0, 100.0, "tuning", "GND_GATE")
     gnd_timeout: float = _p(1.0, "s", 0.05, 60.0, "tuning: on the ground with no accepted ground aiding",
                             "GND_TOUT")

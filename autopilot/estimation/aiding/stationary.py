@@ -34,6 +34,14 @@ def predict_velocity(xn: np.ndarray) -> np.ndarray:
     return xn[3:6].copy()
 
 
+def model_horizontal(xn: np.ndarray, cfg: StationaryConfig) -> Measurement:
+    """Zero horizontal velocity alone (armed on the feet: the vehicle cannot slide, but it rises as the
+    thrust passes its weight, and the rangefinder sees that; a vertical zero velocity would fight it)."""
+    H = np.zeros((2, NE))
+    H[0, 3] = H[1, 4] = 1.0
+    return Measurement(-xn[3:5].copy(), H, np.eye(2) * cfg.vel_noise ** 2)
+
+
 def model(xn: np.ndarray, mean_gyro: np.ndarray, cfg: StationaryConfig, rate: bool = True) -> Measurement:
     if not rate:
         H = np.zeros((3, NE))
