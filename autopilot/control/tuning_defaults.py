@@ -8,7 +8,8 @@ from: the gains are computed, never pasted in.
 The tuning is deterministic but costs several seconds (python-control, root finding), which every process
 start would pay (each autopilot process, each campaign worker, each test).  So the result is cached on
 disk, like numba's compiled kernels: the cache key is a hash of everything the result depends on (both
-model files, the source of the tuning and loop-assembly modules, the gain and PID definitions, and the
+model files, the source of the tuning and loop-assembly modules, the gain and PID definitions, the
+allocation and hover-model code they use, and the
 versions of numpy, scipy and python-control), so a changed model, spec or library retunes.  The cache lives
 in ``$MARS_HELI_CACHE_DIR`` (default ``$XDG_CACHE_HOME/mars-heli-sitl``, else ``~/.cache/mars-heli-sitl``);
 a missing, unreadable or corrupt entry is recomputed and rewritten (atomically: parallel workers may race).
@@ -31,8 +32,9 @@ from .gains import BaselineGains, NonlinearGains
 
 CACHE_VERSION = 1
 _HERE = Path(__file__).resolve().parent
-# the modules whose code decides the tuned numbers
-_SOURCES = ("design/tuning.py", "design/loops.py", "gains.py", "pid.py", "tuning_defaults.py")
+# the modules whose code decides the tuned numbers (the loops use the allocation and the hover model's code)
+_SOURCES = ("design/tuning.py", "design/loops.py", "gains.py", "pid.py", "tuning_defaults.py", "allocation.py",
+            "../hover_model.py")
 
 
 def cache_dir() -> Path | None:

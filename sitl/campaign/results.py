@@ -3,8 +3,9 @@ interrupted campaign loses nothing and a second call skips what is done), the ta
 
 Layout of ``DIR``::
 
-    campaign.json        the campaign as data and its fingerprint (a DIR holds one campaign)
-    runs/NNNN.json       one record per finished run: index, seed, values, metrics, stable, error, ...
+    campaign.json        the campaign as data, its fingerprint and the code fingerprint (a DIR holds one campaign)
+    runs/NNNN.json       one record per finished run: index, seed, values, metrics, stable, error, ...,
+                         campaign (its fingerprint) and code (the code fingerprint, fingerprint.py)
     runs/NNNN.npz        its trajectory (t, NED position, reference; 10 Hz) for the overlay plot
     results.csv          one row per run: index, seed, drawn values, scalar metrics, stable, error, ...
     summary.json         p50/p95/max per metric over the successful runs, failures, targets
@@ -12,6 +13,10 @@ Layout of ``DIR``::
 
 JSON has no inf: metrics that are infinite (a step that never settles) are stored as "inf" and read back as
 floats; in the CSV they are ``inf``, which pandas reads as a float.
+
+Files are created with the mode the umask gives (0644 under the usual 022), so the group can read them.
+Resuming accepts only records made by the same code (their ``code`` field): records of other code are a
+one-line error unless ``accept_other_code`` keeps them as they are.
 """
 
 from __future__ import annotations
@@ -27,13 +32,24 @@ from pathlib import Path
 import numpy as np
 
 from ..jsonsafe import json_safe
+from .fingerprint import code_fingerprint
 from .spec import Campaign, CampaignError
 from .targets import headline
+
+
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_MODE = _file_mode()  # what open() would give a new file (mkstemp's is 0600)
 
 
 def atomic_write(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _MODE)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -61,11 +77,14 @@ def is_failure(rec: dict) -> bool:
 
 
 class ResultsDir:
-    def __init__(self, root: str | Path, campaign: Campaign):
+    def __init__(self, root: str | Path, campaign: Campaign, code: str | None = None,
+                 accept_other_code: bool = False):
         self.root = Path(root)
         self.runs_dir = self.root / "runs"
         self.campaign = campaign
         self.fp = campaign.fingerprint()
+        self.code = code or code_fingerprint()
+        self.accept_other_code = accept_other_code
 
     def prepare(self) -> None:
         """Create the directory, or check that it holds this campaign (CampaignError if another one)."""
@@ -80,7 +99,8 @@ class ResultsDir:
                 if old.get("fingerprint") != self.fp:
                     raise CampaignError(f"{self.root} holds the results of a different campaign "
                                         f"({old.get('source', '?')}); use another --out")
-            body = {"fingerprint": self.fp, "source": self.campaign.source, **self.campaign.canonical()}
+            body = {"fingerprint": self.fp, "code": self.code, "source": self.campaign.source,
+                    **self.campaign.canonical()}
             atomic_write(meta, (json.dumps(body, indent=2) + "\n").encode())
         except OSError as exc:
             raise CampaignError(f"cannot use the results directory {self.root}: {exc}") from None
@@ -89,8 +109,12 @@ class ResultsDir:
         return self.runs_dir / f"{index:04d}.{ext}"
 
     def finished(self) -> dict[int, dict]:
-        """Records already on disk for this campaign (engine failures are not finished: they run again)."""
+        """Records already on disk for this campaign (engine failures are not finished: they run again).
+
+        CampaignError if some were made by other code (another code fingerprint, or none), unless
+        ``accept_other_code``."""
         out: dict[int, dict] = {}
+        other: dict[str, int] = {}
         for p in sorted(self.runs_dir.glob("*.json")):
             try:
                 rec = json.loads(p.read_text())
@@ -101,8 +125,19 @@ class ResultsDir:
                 continue
             if rec.get("seed") != self.campaign.run_seed(idx) or rec.get("values") != self.campaign.values(idx):
                 continue  # drawn differently (older code): fly it again
+            if rec.get("code") != self.code:
+                key = str(rec.get("code") or "none")
+                other[key] = other.get(key, 0) + 1
+                if not self.accept_other_code:
+                    continue
             rec["metrics"] = {k: _unsafe(v) for k, v in rec.get("metrics", {}).items()}
             out[idx] = rec
+        if other and not self.accept_other_code:
+            n = sum(other.values())
+            fps = ", ".join(sorted(other))
+            raise CampaignError(f"{self.root}: {n} finished run(s) were made by other code (code fingerprint "
+                                f"{fps}; this code {self.code}); use another --out, or --accept-other-code "
+                                f"to keep them")
         return out
 
     def write(self, rec: dict) -> dict:
@@ -110,6 +145,7 @@ class ResultsDir:
         rec = dict(rec)
         traj = rec.pop("traj", None)
         rec["campaign"] = self.fp
+        rec["code"] = self.code
         idx = int(rec["index"])
         if traj is not None:
             buf = io.BytesIO()

@@ -61,6 +61,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10 needs the tomli ba
 
 DRAW_TAG = 0xD15B  # separates the draws' streams from the simulation's own default_rng(seed)
 NORMAL_SIGMAS = 6.0  # a normal must stay in range over mean +- this many std
+TRUNC_SIGMAS = 30.0  # a truncnormal's [low, high] must come this close to its mean (in std): drawable
 SEED_MAX = 2**63 - 1
 RUNS_MAX = 1_000_000  # a run index is 4+ digits of a file name; a million runs is days of a large cluster
 
@@ -228,7 +229,33 @@ class _Where:
                 continue
             if (current == table and own.match(ln)) or (current is None and dotted.match(ln)):
                 return i
+        return self._line_by_parsing(key, table)
+
+    def _line_by_parsing(self, key: str, table: str | None) -> int | None:
+        """The same search for keys the patterns miss (quoted with escapes, spaces around dots): each line's
+        key is read by the TOML parser itself."""
+        want = tuple(table.split(".")) + (key,) if table else (key,)
+        current: tuple = ()
+        for i, ln in enumerate(self.lines, 1):
+            s = ln.strip()
+            if s.startswith("["):
+                try:
+                    current = _path(tomllib.loads(s.strip("[] \t") + " = 0"))
+                except (tomllib.TOMLDecodeError, ValueError):
+                    continue
+                if current == want:
+                    return i
+                continue
+            for eq in (k for k, c in enumerate(s) if c == "="):  # the key ends at one of them (quotes may hold '=')
+                try:
+                    path = current + _path(tomllib.loads(s[:eq] + "= 0"))
+                except (tomllib.TOMLDecodeError, ValueError):
+                    continue
+                if path == want:
+                    return i
+                break
         return None
+
 
     def error(self, keypath: str, msg: str, *where) -> CampaignError:
         """``where``: (key, table) candidates (or a key and a table), the first found gives the line."""
@@ -239,6 +266,17 @@ class _Where:
         ln = next((n for k, t in where if k and (n := self.line(k, t))), None)
         loc = f"{self.path}:{ln}" if ln else self.path
         return CampaignError(f"{loc}: {keypath}: {msg}")
+
+
+def _path(d: dict) -> tuple:
+    """The key path of a one-key (nested) table such as {"a": {"b": 0}} -> ("a", "b")."""
+    out = []
+    while isinstance(d, dict):
+        if len(d) != 1:
+            raise ValueError(d)
+        k, d = next(iter(d.items()))
+        out.append(k)
+    return tuple(out)
 
 
 def _number(w: _Where, keypath, where, x) -> float:
@@ -371,7 +409,7 @@ def parse_campaign(text: str, path: str = "<campaign>") -> Campaign:
         if dist is None:
             raise w.error(f"{kp}.dist", f"missing (one of {', '.join(DISTRIBUTIONS)}, or same_as = NAME)",
                           *at(name))
-        if dist not in DISTRIBUTIONS:
+        if not isinstance(dist, str) or dist not in DISTRIBUTIONS:
             raise w.error(f"{kp}.dist", f"unknown distribution {dist!r} (known: {', '.join(DISTRIBUTIONS)})",
                           *at(name, "dist"))
         req, opt = DISTRIBUTIONS[dist]
@@ -399,6 +437,12 @@ def parse_campaign(text: str, path: str = "<campaign>") -> Campaign:
             raise w.error(kp, f"low ({a['low']:g}) must be below high ({a['high']:g})", *at(name, "low"))
         if "std" in a and not a["std"] > 0:
             raise w.error(f"{kp}.std", f"must be > 0, got {a['std']:g}", *at(name, "std"))
+        if dist == "truncnormal":
+            lo_s, hi_s = (a["low"] - a["mean"]) / a["std"], (a["high"] - a["mean"]) / a["std"]
+            if not (math.isfinite(lo_s) and math.isfinite(hi_s) and lo_s < hi_s and lo_s <= TRUNC_SIGMAS
+                    and hi_s >= -TRUNC_SIGMAS):
+                raise w.error(kp, f"[low, high] must lie within {TRUNC_SIGMAS:g} std of the mean (and be wider than "
+                              f"rounding): it is [{lo_s:.3g}, {hi_s:.3g}] std", *at(name, "mean"))
         if relative and nominal[name] == 0.0:
             raise w.error(f"{kp}.relative", f"the nominal {name} is 0, so a relative dispersion is always 0",
                           *at(name, "relative"))
@@ -450,5 +494,5 @@ def parse_campaign(text: str, path: str = "<campaign>") -> Campaign:
         v0, e0 = P.preset(vehicle)
         P.with_overrides(v0, e0, dict(fixed))
     except P.ParamError as exc:
-        raise CampaignError(f"{path}: set: {exc}") from None
+        raise w.error("set", str(exc).replace("\n", " "), "set") from None
     return camp
