@@ -58,8 +58,11 @@ def _env() -> dict:
 
 
 def port_free(port: int) -> bool:
+    """Could the simulator (``sitl.hil``, which binds with SO_REUSEADDR) listen on tcp:127.0.0.1:port now?  A
+    socket bound there refuses; connections of a finished run in TIME_WAIT do not."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
         return True
     except OSError:
