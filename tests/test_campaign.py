@@ -48,6 +48,12 @@ collective_min = { dist = "choice", values = [0.0, 0.4] }
 """
 
 
+def stored_code(out) -> str:
+    """The code fingerprint a results directory was made with: resuming with it in these tests, so that an
+    edit of the working tree between two calls (others at work in it) is no code mismatch."""
+    return json.loads((Path(out) / "campaign.json").read_text())["code"]
+
+
 def write(tmp_path, text, name="c.toml") -> str:
     p = tmp_path / name
     p.write_text(text)
@@ -288,7 +294,7 @@ def test_resume_skips_finished_runs_and_reflies_missing_ones(failing, tmp_path):
     eng = json.loads((d / "runs" / "0001.json").read_text())
     eng["engine_failure"] = True  # a worker that died: flown again on resume
     (d / "runs" / "0001.json").write_text(json.dumps(eng))
-    again = run_campaign(load_campaign(path), d, workers=1, progress=False, plots=False)
+    again = run_campaign(load_campaign(path), d, workers=1, progress=False, plots=False, code=stored_code(d))
     assert again["resumed"] == 2
     assert again["runs"] == res["runs"]  # the re-flown runs give the same records
     # another campaign in the same directory is refused
@@ -298,42 +304,55 @@ def test_resume_skips_finished_runs_and_reflies_missing_ones(failing, tmp_path):
 
 
 def test_interrupted_campaign_keeps_every_finished_run_and_resumes(tmp_path):
-    """SIGINT (Ctrl-C) mid-campaign: exit 130 with one line, the finished runs on disk with the table, and
-    the same command resumes from them."""
+    """SIGINT (Ctrl-C) mid-campaign: the run in flight finishes and is kept, exit 130 with one line after
+    the notice, the finished runs on disk with the table, and the same command resumes from them.  On a
+    stand-in job (a 1 s sleep: the engine's behaviour does not depend on what a run computes), which logs
+    each start."""
+    import os
     import signal
     import time
 
     text = ('scenario = "hover-steps"\nruns = 4\nseed = 3\n[dispersions]\n'
             'air_density = { dist = "uniform", low = 0.0145, high = 0.0185 }\n')
-    path, out = write(tmp_path, text), tmp_path / "out"
+    path, out, log = write(tmp_path, text), tmp_path / "out", tmp_path / "starts.log"
     p = subprocess.Popen([sys.executable, "-m", "sitl.campaign", path, "--workers", "1", "--out", str(out),
-                          "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          "--no-plots", "--job", "sitl.campaign.standin:nap"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "MARS_STANDIN_SLEEP_S": "1.0", "MARS_STANDIN_LOG": str(log)})
     try:
         t0 = time.monotonic()
         while not (out / "runs" / "0000.json").exists():
-            assert p.poll() is None and time.monotonic() - t0 < 600, "no run finished"
-            time.sleep(0.2)
+            assert p.poll() is None and time.monotonic() - t0 < 120, "no run finished"
+            time.sleep(0.05)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=300)
+        _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
     assert p.returncode == 130, err
     lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("campaign [")]
-    assert len(lines) == 1 and lines[0].startswith("interrupted: ") and "resume" in lines[0], err
+    assert lines[0] == "interrupt: finishing the runs in flight (Ctrl-C again to abandon them)", err
+    assert len(lines) == 2 and lines[1].startswith("interrupted: ") and "resume" in lines[1], err
     done = sorted(int(f.stem) for f in (out / "runs").glob("*.json"))
-    assert 1 <= len(done) < 4 and done == list(range(len(done)))  # one worker: in index order
+    # every run that started finished and was kept (the one in flight at the Ctrl-C included); none after
+    assert sorted(int(x) for x in log.read_text().split()) == done
+    assert 2 <= len(done) < 4 and done == list(range(len(done)))  # one worker: in index order
     with open(out / "results.csv", newline="") as fh:
         assert [int(r["index"]) for r in csv.DictReader(fh)] == done
-    again = run_campaign(load_campaign(path), out, workers=1, progress=False, plots=False, indices=done)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["not_run"] == 4 - len(done)
+    again = run_campaign(load_campaign(path), out, workers=1, progress=False, plots=False, indices=done,
+                         code=stored_code(out))
     assert again["resumed"] == len(done) and [r["index"] for r in again["runs"]] == done
     assert all(r["stable"] and r["error"] is None for r in again["runs"])
     with pytest.raises(CampaignError, match="run index 4 is outside"):
         run_campaign(load_campaign(path), out, workers=1, progress=False, indices=[4])
 
 
-def test_cli_json_shape_quiet_stderr_and_strict(failing, capsys):
+def test_cli_json_shape_quiet_stderr_and_strict(failing, capsys, monkeypatch):
     path, out, _ = failing
+    code = stored_code(out)
+    monkeypatch.setattr("sitl.campaign.run.fingerprint_of", lambda root: code)
     assert main([path, "--out", str(out), "--json", "--no-plots"]) == 0
     cap = capsys.readouterr()
     assert cap.err == ""  # no progress bar with --json

@@ -4,7 +4,8 @@
 - a run that kills its worker costs no other run anything: 0 innocent failures, the guilty run recorded
   as failed (its reason, seed and values) after being flown alone, and not flown again on resume;
 - kill -9 of the campaign process leaves none of its processes (pool workers, resource tracker) behind;
-- Ctrl-C: every run that started is either finished and stored, or (second Ctrl-C) listed as not run;
+- Ctrl-C: every run that started is either finished and stored (tests/test_campaign.py), or (second
+  Ctrl-C) listed as not run;
 - a Dask scheduler without workers is a one-line error after --worker-timeout; a Dask worker with other
   code refuses to fly; a resume refuses records of other code (unless --accept-other-code);
 - the submission window is bounded and the jobs are generated lazily;
@@ -174,31 +175,10 @@ def _wait_for_starts(p, log: Path, n: int, limit_s: float = 60.0):
         time.sleep(0.05)
 
 
-def test_ctrl_c_keeps_every_run_in_flight_then_abandons_on_a_second(tmp_path):
-    # first Ctrl-C: the runs in flight finish and are stored, nothing started is lost
-    p, path, out = _start(tmp_path, 12, 1.5)
+def test_second_ctrl_c_abandons_the_runs_in_flight_and_lists_them(tmp_path):
+    """(The first Ctrl-C, which lets the runs in flight finish and keeps them: tests/test_campaign.py.)"""
+    p, _, out = _start(tmp_path, 12, 60.0)
     log = tmp_path / "starts.log"
-    try:
-        _wait_for_starts(p, log, 2)
-        p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode == 130, err
-    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("campaign [")]
-    assert lines[0].startswith("interrupt: finishing the runs in flight") and lines[-1].startswith("interrupted: ")
-    stored = {int(f.stem) for f in (out / "runs").glob("*.json")}
-    assert set(starts(log)) == stored and 2 <= len(stored) < 12  # every run that started was kept
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["interrupted"] and summary["not_run"] == 12 - len(stored)
-    # second campaign: two Ctrl-C, the runs in flight are abandoned (listed) and the exit is prompt
-    log.unlink()
-    out2 = tmp_path / "out2"
-    p = subprocess.Popen([sys.executable, "-m", "sitl.campaign", path, "--workers", "2", "--out", str(out2),
-                          "--no-plots", "--job", "sitl.campaign.standin:nap"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "MARS_STANDIN_SLEEP_S": "60", "MARS_STANDIN_LOG": str(log)})
     try:
         _wait_for_starts(p, log, 2)
         p.send_signal(signal.SIGINT)
@@ -211,9 +191,10 @@ def test_ctrl_c_keeps_every_run_in_flight_then_abandons_on_a_second(tmp_path):
         if p.poll() is None:
             p.kill()
     assert p.returncode == 130 and took < 20, err
-    summary = json.loads((out2 / "summary.json").read_text())
-    assert set(starts(log)) <= set(summary["abandoned_runs"]) and summary["runs_done"] == 0
-    assert "abandoning the runs in flight" in err
+    assert "interrupt: finishing the runs in flight" in err and "interrupt: abandoning the runs in flight" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs_done"] == 0 and summary["not_run"] == 12
+    assert set(starts(log)) <= set(summary["abandoned_runs"])  # each run that started is listed as not run
 
 
 # --------------------------------------------------------------------------- code fingerprints, Dask

@@ -127,7 +127,9 @@ def engine_failure(job: RunJob, reason: str) -> dict:
 
 # ------------------------------------------------------------------------------------- local pool workers
 
-_STARTED = None  # in a worker: the queue on which it announces each run it starts
+_STARTED = None   # in a worker: the queue on which it announces each run it starts
+_STOPPING = None  # in a worker: set by the parent on a soft stop (runs handed over but not started skip)
+NOT_RUN = "_not_run"
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -150,14 +152,16 @@ def _die_with_parent(parent_pid: int) -> None:
         threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
-def _worker_init(started, parent_pid: int) -> None:
-    global _STARTED
-    _STARTED = started
+def _worker_init(started, stopping, parent_pid: int) -> None:
+    global _STARTED, _STOPPING
+    _STARTED, _STOPPING = started, stopping
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the parent decides
     _die_with_parent(parent_pid)
 
 
 def _call(fn: Callable, job: RunJob):
+    if _STOPPING is not None and _STOPPING.is_set():
+        return {NOT_RUN: job.index}
     if _STARTED is not None:
         _STARTED.put((job.index, os.getpid()))
     return fn(job)
@@ -170,9 +174,10 @@ class _Pool:
         from concurrent.futures import ProcessPoolExecutor
 
         self.started = ctx.SimpleQueue()
+        self.stopping = ctx.Event()
         self.done = done
         self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                      initargs=(self.started, os.getpid()))
+                                      initargs=(self.started, self.stopping, os.getpid()))
 
     def submit(self, fn, job):
         f = self.ex.submit(_call, fn, job)
@@ -335,6 +340,8 @@ def _local(jobs: Iterator[RunJob], workers: int, fn: Callable, stop: Stop, windo
                     continue
                 break
             if stop.soft:  # nothing more starts: cancel what has not (a cancelled future completes now)
+                if pool is not None:
+                    pool.stopping.set()  # and the runs already handed to a worker skip
                 for f in list(live):
                     f.cancel()
             # ---- the next completion
@@ -361,7 +368,11 @@ def _local(jobs: Iterator[RunJob], workers: int, fn: Callable, stop: Stop, windo
             if exc is None:
                 by_index.pop(job.index, None)
                 started.pop(job.index, None)
-                yield f.result()
+                rec = f.result()
+                if isinstance(rec, dict) and NOT_RUN in rec:
+                    stop.not_run.append(job.index)
+                    continue
+                yield rec
                 continue
             if not isinstance(exc, BrokenProcessPool):
                 by_index.pop(job.index, None)
@@ -389,8 +400,12 @@ def _local(jobs: Iterator[RunJob], workers: int, fn: Callable, stop: Stop, windo
             suspects.extend(running)
             for g in finished:
                 j = live[g]
-                yield g.result()
+                rec = g.result()
                 by_index.pop(j.index, None)
+                if isinstance(rec, dict) and NOT_RUN in rec:
+                    stop.not_run.append(j.index)
+                    continue
+                yield rec
             live.clear()
             by_index.clear()
             started.clear()
