@@ -327,7 +327,9 @@ def test_guided_commands_need_flight_and_guided_mode():
     nav.arm()
     assert nav.set_position_target((1, 0, -3), None, None).code == 2   # not GUIDED
     nav.set_mode(Mode.GUIDED)
-    assert nav.set_position_target((1, 0, -3), None, None).code == 1   # not flying
+    assert nav.set_position_target((1, 0, -3), None, None).code == 0   # on the ground: takes off for it
+    assert [k.kind for k in nav.tasks] == ["takeoff", "seek"]
+    nav.tasks.clear()
     assert nav.takeoff(30.0).code == 2                                 # above the fence
     assert nav.takeoff(math.nan).code == 0                             # NaN: TKOFF_ALT
     assert nav.tasks[0].target[2] == pytest.approx(-NavParams().takeoff_alt)

@@ -111,6 +111,9 @@ def _check_position(item: MissionItem, home: Home, params, need_alt: bool) -> Mi
     if params.fence_enable and h > params.fence_alt_max:
         return MissionResult(INVALID_PARAM7, f"{cmd}: altitude {h:.1f} m above the fence "
                                              f"(FENCE_ALT_MAX {params.fence_alt_max:g} m)")
+    if h > params.alt_max:
+        return MissionResult(INVALID_PARAM7, f"{cmd}: altitude {h:.1f} m above the vehicle's limit "
+                                             f"(NAV_ALT_MAX {params.alt_max:g} m)")
     if params.fence_enable and not (f in GLOBAL_FRAMES and item.x == 0 and item.y == 0):
         n, e, _ = item_position(item, home, (0.0, 0.0))
         r = math.hypot(n, e)
@@ -171,8 +174,10 @@ def validate_item(item: MissionItem, home: Home, params) -> MissionResult:
         return MissionResult(ACCEPTED)
     if cmd == DO_CHANGE_SPEED:
         s = item.param2
-        if _fin(s) and s != -1 and not 0 < s <= MAX_SPEED:
-            return MissionResult(INVALID_PARAM2, f"{name}: speed {s:g} m/s outside (0, {MAX_SPEED:g}]")
+        top = min(MAX_SPEED, params.vel_max_xy)
+        if _fin(s) and s != -1 and not 0 < s <= top:
+            return MissionResult(INVALID_PARAM2, f"{name}: speed {s:g} m/s outside (0, {top:g}] "
+                                                 "(NAV_VEL_MAX_XY)")
         return MissionResult(ACCEPTED)
     # DO_JUMP
     if not (_fin(item.param1) and item.param1 >= 0 and item.param1 == int(item.param1)):

@@ -24,7 +24,13 @@ What it flies (each a queue of tasks, see ``tasks.Task``):
   vehicle levels); below LAND_CAM_OFF_H the estimator's camera is switched off
   (``estimator.set_camera_enabled(False)``, if it has it).  Touchdown: for LAND_DET_TIME the estimate's
   vertical speed is below LAND_DET_VZ, its z has not descended by more than 5 cm, and the thrust demand (from
-  the commanded collective) is below LAND_DET_THR of hover; then it disarms.
+  the commanded collective) is below LAND_DET_THR of hover; then it disarms.  The same detector runs in every
+  other task (goto, hold, seek, velocity, track, the takeoff's climb) while the estimate is within 0.3 m of
+  the resting height, so a vehicle brought down onto the ground by any target disarms too (announced with
+  the mode and task).
+
+GUIDED targets are checked against the ground, the fence, NAV_ALT_MAX, NAV_VEL_MAX_XY / _UP / _DN and NaN/inf
+before they are flown, and a velocity stream that stops holds after GUID_TIMEOUT: see ``modes/guided.py``.
 
 Modes: GUIDED (takeoff, reposition, position/velocity targets), AUTO (the mission), LOITER (hold where it
 is), RTL (climb to RTL_ALT if lower, home, land), LAND (here), BRAKE (hard stop, hold).  STABILIZE is refused
@@ -102,6 +108,7 @@ class Navigator:
         self._camera_off = False
         self.touchdown = TouchdownDetector()
         self._target_sp: tuple | None = None
+        self._clamp_said: tuple = ()       # GUIDED velocity limits last announced
         self._thrust_k = self._thrust_slope()
         self.reach_log: list[dict] = []     # per reached item: seq, t, horizontal/vertical error (m)
 
@@ -226,13 +233,15 @@ class Navigator:
         self.events.append(Event("item_reached", seq=seq))
         self.reach_log.append({"seq": seq, "t": self.t, "error_m": dh, "vertical_error_m": dv})
 
-    def _touchdown(self) -> None:
-        self._say("Landed: touchdown detected, disarming", SEV_INFO)
+    def _touchdown(self, where: str = "") -> None:
+        """On the ground: disarm (a landing's touchdown, or any other task's: ``where`` names mode and task)."""
+        self._say(f"Landed: touchdown detected in {where}, disarming" if where
+                  else "Landed: touchdown detected, disarming", SEV_INFO)
         self.ground_z = self._est_p[2]
         self._do_disarm(None)
 
     def _set_speed(self, v: float) -> None:
-        self.speed = v
+        self.speed = min(v, self.params.vel_max_xy)
 
     def _start_auto(self, restart: bool = False) -> None:
         auto.start_auto(self, restart)
@@ -381,8 +390,9 @@ class Navigator:
     def change_speed(self, speed_mps: float) -> Result:
         if speed_mps is None or not math.isfinite(speed_mps) or speed_mps == -1:
             return Result(ACCEPTED)        # "no change"
-        if not 0 < speed_mps <= M.MAX_SPEED:
-            return Result(DENIED, f"Speed {speed_mps:g} m/s outside (0, {M.MAX_SPEED:g}]")
+        top = min(M.MAX_SPEED, self.params.vel_max_xy)
+        if not 0 < speed_mps <= top:
+            return Result(DENIED, f"Speed {speed_mps:g} m/s outside (0, {top:g}] (NAV_VEL_MAX_XY)")
         self.speed = float(speed_mps)      # from the next leg on
         return Result(ACCEPTED)
 

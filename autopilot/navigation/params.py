@@ -59,6 +59,18 @@ class NavParams:
     brake_accel: float = _p(1.0, "m/s^2", 0.1, 3.0, "choice: BRAKE mode deceleration", "BRAKE_ACCEL")
     guided_timeout: float = _p(3.0, "s", 0.1, 60.0, "ArduCopter GUID_TIMEOUT: stop when velocity setpoints stop",
                                "GUID_TIMEOUT")
+    # --- the vehicle's limits (every GUIDED target, reposition, takeoff and speed change is held to them)
+    vel_max_xy: float = _p(5.0, "m/s", 0.5, 10.0, "data: flight 6 cruised at 4 m/s; choice: 5 m/s keeps the "
+                           "tilt margin of the Mars thrust (velocity targets clamped, speed changes refused above)",
+                           "NAV_VEL_MAX_XY")
+    vel_max_up: float = _p(2.0, "m/s", 0.1, 5.0, "choice: twice Ingenuity's ~1 m/s climb (velocity targets "
+                           "clamped)", "NAV_VEL_MAX_UP")
+    vel_max_dn: float = _p(1.0, "m/s", 0.1, 5.0, "choice: twice LAND_SPEED (velocity targets clamped; below "
+                           "LAND_FINAL_H a descent is slowed to LAND_SPEED)", "NAV_VEL_MAX_DN")
+    alt_max: float = _p(30.0, "m", 1.0, 40.0, "data: the laser rangefinder (height source) reads 0-40 m; choice: "
+                        "10 m margin; targets above are refused, a climb stops here", "NAV_ALT_MAX")
+    min_clearance: float = _p(0.2, "m", 0.05, 2.0, "choice: lowest target is this far above the resting height "
+                              "(lower: refused as at or below the ground)", "NAV_MIN_CLEAR")
     # --- takeoff (Ingenuity: spin-up on the ground, boost off, rate-only control early in takeoff)
     takeoff_spinup: float = _p(2.0, "s", 0.0, 30.0, "data: rotors spun up on the ground before lift-off "
                                "(shortened)", "TKOFF_SPINUP")

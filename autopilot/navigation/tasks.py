@@ -15,9 +15,11 @@ from dataclasses import dataclass
 
 from ..control.base import Setpoint
 from .profile import ZERO, Chain, Hold, Leg, Seek, Stop, VelocityTrack, YawMove
+from .touchdown import TOUCHDOWN_NEAR
 
-SEV_INFO = 6
+SEV_NOTICE, SEV_INFO = 5, 6
 LAND_CLAMP = 0.3           # m: the landing reference stops this far below the resting height
+TRACK_CAPTURE = 0.5        # m: a track target farther than this from the reference is first sought (speed-limited)
 
 
 @dataclass
@@ -34,6 +36,7 @@ class Task:
     phase: str = ""
     ref: object = None
     reached_at: float | None = None
+    t_msg: float = -math.inf        # s: the latest streamed target (velocity, track): GUID_TIMEOUT counts from it
 
 
 def start(nav, task: Task, t: float) -> None:
@@ -78,19 +81,27 @@ def step(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, 
     P = nav.params
     k = task.kind
     if k == "takeoff":
-        return _step_takeoff(nav, task, t)
+        return _step_takeoff(nav, task, t, tf)
     if k == "land":
         return _step_land(nav, task, t, tf)
+    if k in ("track", "velocity") and t - max(task.t_start, task.t_msg) > P.guided_timeout:
+        # the stream stopped: stop (BRAKE_ACCEL) and hold where it is
+        nav._say(f"GUIDED: no {k} target for {P.guided_timeout:g} s (GUID_TIMEOUT): holding", SEV_NOTICE)
+        if k == "track":       # the reference sits on the last position (its velocity is a feed-forward)
+            nav.ref_v = ZERO
+        task.kind, task.accel, task.duration, task.seq, task.yaw = "hold", P.brake_accel, math.inf, -1, None
+        start(nav, task, t)
+        k = "hold"
     if k == "track":
-        if t - task.t_start > P.guided_timeout:     # setpoints stopped: hold where it is
-            task.kind, task.started = "hold", False
-            return nav._emit(nav.ref_p, ZERO, ZERO, t), False
-        pos, vel = task.target
-        return nav._emit(pos, vel, ZERO, t), False
-    if k == "velocity" and t - task.t_start > P.guided_timeout:
-        task.ref.target = [0.0, 0.0, 0.0]
-    p, v, a = task.ref.at(t)
-    sp = nav._emit(p, v, a, t)
+        sp = _step_track(nav, task, t)
+    else:
+        if k == "velocity":
+            _limit_velocity(nav, task)
+        p, v, a = task.ref.at(t)
+        sp = nav._emit(p, v, a, t)
+    if _on_ground(nav, t, tf):
+        nav._touchdown(f"{nav.mode.name} ({k})")
+        return None, True
     if k == "goto":
         return sp, _goto_reached(nav, task, t)
     if k == "hold":
@@ -99,6 +110,55 @@ def step(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, 
             nav._reached(task.seq)
         return sp, done
     return sp, False
+
+
+def _on_ground(nav, t: float, tf: float | None) -> bool:
+    """Touchdown outside the landing: near the resting height, with a thrust reading (the thrust demand is what
+    tells resting on the ground from hovering low)."""
+    return tf is not None and nav.touchdown.update(t, nav._est_p[2], nav._est_v[2], tf, nav.params,
+                                                   nav._height() < TOUCHDOWN_NEAR)
+
+
+def _limit_velocity(nav, task: Task) -> None:
+    """The commanded velocity, with a climb stopped at NAV_ALT_MAX and a descent below LAND_FINAL_H slowed to
+    LAND_SPEED (each announced once per task)."""
+    P = nav.params
+    ref: VelocityTrack = task.ref
+    vel = list(task.target)
+    h_ref = nav.ground_z - ref.p[2]
+    if vel[2] > P.land_speed and h_ref < P.land_final_height:
+        vel[2] = P.land_speed
+        if "slow" not in task.phase:
+            task.phase += "slow"
+            nav._say(f"GUIDED: descending at LAND_SPEED {P.land_speed:g} m/s below {P.land_final_height:g} m",
+                     SEV_NOTICE)
+    if vel[2] < 0.0 and -ref.p[2] + 0.5 * ref.v[2] ** 2 / P.wp_accel >= P.alt_max:
+        vel[2] = 0.0
+        if "ceiling" not in task.phase:
+            task.phase += "ceiling"
+            nav._say(f"GUIDED: climb stopped at NAV_ALT_MAX {P.alt_max:g} m", SEV_NOTICE)
+    ref.target = vel
+
+
+def _step_track(nav, task: Task, t: float) -> Setpoint:
+    """A position with a feed-forward velocity; a position farther than TRACK_CAPTURE from the reference is
+    sought first (at the speed limits), so a far target is never a step."""
+    pos, vel = task.target
+    if task.phase != "captured":
+        if task.ref is None:
+            d = math.dist(nav.ref_p, pos)
+            if d <= TRACK_CAPTURE:
+                task.phase = "captured"
+            else:
+                P = nav.params
+                task.ref = Seek(t, nav.ref_p, nav.ref_v, pos, nav.speed, P.wp_speed_up, P.wp_speed_dn,
+                                P.wp_accel)
+        if task.ref is not None:
+            p, v, a = task.ref.at(t)
+            if math.dist(p, pos) > TRACK_CAPTURE:
+                return nav._emit(p, v, a, t)
+            task.phase = "captured"
+    return nav._emit(pos, vel, ZERO, t)
 
 
 def _goto_reached(nav, task: Task, t: float) -> bool:
@@ -115,7 +175,7 @@ def _goto_reached(nav, task: Task, t: float) -> bool:
     return False
 
 
-def _step_takeoff(nav, task: Task, t: float) -> tuple[Setpoint | None, bool]:
+def _step_takeoff(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:
     P = nav.params
     if task.phase == "spinup":
         if t < nav.t_armed + P.takeoff_spinup:
@@ -138,6 +198,9 @@ def _step_takeoff(nav, task: Task, t: float) -> tuple[Setpoint | None, bool]:
             return nav._emit((e[0], e[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t), False
     tg = task.target
     sp = nav._emit((tg[0], tg[1], p[2]), (0.0, 0.0, v[2]), (0.0, 0.0, a[2]), t)
+    if _on_ground(nav, t, tf):
+        nav._touchdown(f"{nav.mode.name} (takeoff)")
+        return None, True
     if t >= task.ref.t_end and abs(e[2] - tg[2]) <= P.wp_alt_tol:
         if task.seq >= 0:
             nav._reached(task.seq, math.hypot(e[0] - tg[0], e[1] - tg[1]), abs(e[2] - tg[2]))

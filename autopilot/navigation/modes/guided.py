@@ -1,6 +1,26 @@
 """GUIDED: fly what the ground station commands: takeoff, reposition (DO_REPOSITION / goto), streamed
 position targets (seek), velocity targets, position + velocity targets (track).  Entered in flight it stops
-and holds; a reposition or a target from another mode switches to GUIDED (reposition) or is refused."""
+and holds; a reposition from another mode switches to GUIDED, a target from another mode is refused.
+
+Every target is checked before it is flown (``check_position``, ``clamp_velocity``):
+
+- a component that is NaN (or None) is "not given": a position takes it from the goto being flown or the
+  reference, a yaw keeps the heading; ``inf`` anywhere is refused;
+- a position (seek, track, reposition, takeoff height) at or below the ground -- lower than NAV_MIN_CLEAR above
+  the resting height -- is refused, as is one outside the fence (FENCE_ALT_MAX, FENCE_RADIUS, the uploaded
+  fence zones) or above NAV_ALT_MAX (the vehicle's limit, fence or not);
+- a velocity beyond NAV_VEL_MAX_XY (horizontal), NAV_VEL_MAX_UP / _DN is clamped (direction kept
+  horizontally), announced once per stream; in flight the velocity task stops a climb at NAV_ALT_MAX and slows
+  a descent to LAND_SPEED below LAND_FINAL_H, then the touchdown detector disarms on the ground.  The fence
+  holds velocities through its failsafe (FENCE_ACTION), as it does for every mode;
+- velocity and track targets are a stream: GUID_TIMEOUT s after the last one the vehicle stops (at
+  BRAKE_ACCEL) and holds where it is.  A position target is a place to be, flown to the end (no timeout).
+
+Armed on the ground in GUIDED, a position target above the ground, or a velocity that climbs, takes off first
+(spin-up and boost as a takeoff, to the target's height or the lowest takeoff height) and then flies it, as
+PX4 offboard does; a zero velocity or a target on the ground leaves it on the ground.  Targets streamed
+during a takeoff replace what follows the takeoff.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +32,16 @@ from ..tasks import Task
 from .base import ModeRules
 
 ACCEPTED, TEMP_REJECTED, DENIED = 0, 1, 2
+SEV_WARNING, SEV_NOTICE = 4, 5
+CLIMB_VZ = 0.05            # m/s: on the ground, a velocity target climbing faster than this takes off
 
 
 class GuidedMode(ModeRules):
     mode = Mode.GUIDED
+
+
+def _has_inf(*groups) -> bool:
+    return any(c is not None and math.isinf(c) for g in groups if g is not None for c in g)
 
 
 def fence_check_target(nav, ned) -> str:
@@ -28,6 +54,51 @@ def fence_check_target(nav, ned) -> str:
     if r > P.fence_radius:
         return f"{r:.0f} m from home, beyond FENCE_RADIUS {P.fence_radius:g} m"
     return nav.ex.fence.breach(ned[0], ned[1])
+
+
+def lowest_height(nav) -> float:
+    """The lowest target height above home (m): NAV_MIN_CLEAR above the resting height."""
+    return -(nav.ground_z - nav.params.min_clearance)
+
+
+def check_position(nav, tgt) -> str:
+    """'' if the full NED target may be flown, else why not (ground, NAV_ALT_MAX, fence)."""
+    P = nav.params
+    h = -tgt[2]
+    if h < lowest_height(nav):
+        return (f"{h:.2f} m high is at or below the ground (lowest {lowest_height(nav):.2f} m, "
+                f"NAV_MIN_CLEAR {P.min_clearance:g} m above the resting height)")
+    bad = fence_check_target(nav, tgt)
+    if bad:
+        return bad
+    if h > P.alt_max:
+        return f"{h:.1f} m above NAV_ALT_MAX {P.alt_max:g} m"
+    return ""
+
+
+def clamp_velocity(nav, velocity) -> tuple[list, tuple]:
+    """(velocity clamped to the vehicle's limits, names of the limits applied)."""
+    P = nav.params
+    vel = [float(c) for c in velocity]
+    hit = []
+    vh = math.hypot(vel[0], vel[1])
+    if vh > P.vel_max_xy:
+        vel[0], vel[1] = vel[0] * P.vel_max_xy / vh, vel[1] * P.vel_max_xy / vh
+        hit.append(f"horizontal {vh:.1f} m/s to NAV_VEL_MAX_XY {P.vel_max_xy:g} m/s")
+    if vel[2] < -P.vel_max_up:
+        hit.append(f"climb {-vel[2]:.1f} m/s to NAV_VEL_MAX_UP {P.vel_max_up:g} m/s")
+    elif vel[2] > P.vel_max_dn:
+        hit.append(f"descent {vel[2]:.1f} m/s to NAV_VEL_MAX_DN {P.vel_max_dn:g} m/s")
+    vel[2] = min(max(vel[2], -P.vel_max_up), P.vel_max_dn)
+    return vel, tuple(hit)
+
+
+def _announce_clamp(nav, hit: tuple) -> None:
+    """Once per stream: again only after a velocity within the limits, or another limit."""
+    keys = tuple(h.split(" ", 1)[0] for h in hit)
+    if hit and keys != nav._clamp_said:
+        nav._say("GUIDED: velocity clamped: " + ", ".join(hit), SEV_NOTICE)
+    nav._clamp_said = keys
 
 
 def target_from(nav, ned) -> tuple:
@@ -45,18 +116,31 @@ def enter_guided_task(nav, task: Task) -> None:
     nav.tasks.append(task)
 
 
+def lowest_takeoff(nav) -> float:
+    """The lowest takeoff height above home (m): the boost ends TKOFF_BOOST_H above the resting height, and
+    the climb goes NAV_MIN_CLEAR higher."""
+    P = nav.params
+    return -nav.ground_z + P.boost_height + P.min_clearance
+
+
 def takeoff(nav, altitude_m: float) -> Result:
     P = nav.params
-    h = altitude_m if (altitude_m is not None and math.isfinite(altitude_m) and altitude_m > 0) \
-        else P.takeoff_alt
+    if altitude_m is not None and math.isinf(altitude_m):
+        return Result(DENIED, f"Takeoff: height {altitude_m} m is not a number")
+    h = altitude_m if (altitude_m is not None and math.isfinite(altitude_m)) else P.takeoff_alt
     if not nav.armed:
         return Result(DENIED, "Takeoff: arm first")
     if nav.flying:
         return Result(DENIED, "Takeoff: already flying")
     if nav.mode in (Mode.RTL, Mode.LAND):
         return Result(DENIED, f"Takeoff: not in mode {nav.mode.name} (use GUIDED)")
+    if h < lowest_takeoff(nav):
+        return Result(DENIED, f"Takeoff: {h:g} m below the lowest takeoff height {lowest_takeoff(nav):.2f} m "
+                              f"(TKOFF_BOOST_H + NAV_MIN_CLEAR above the resting height)")
     if P.fence_enable and h > P.fence_alt_max:
         return Result(DENIED, f"Takeoff: {h:g} m above FENCE_ALT_MAX {P.fence_alt_max:g} m")
+    if h > P.alt_max:
+        return Result(DENIED, f"Takeoff: {h:g} m above NAV_ALT_MAX {P.alt_max:g} m")
     if nav.mode != Mode.GUIDED:
         nav._enter(Mode.GUIDED)
     nav.tasks.clear()
@@ -67,62 +151,106 @@ def takeoff(nav, altitude_m: float) -> Result:
 def reposition(nav, ned: tuple, yaw: float | None) -> Result:
     if not nav.flying or not nav.armed:
         return Result(TEMP_REJECTED, "Reposition: not flying (take off first)")
+    if _has_inf(ned, (yaw,)):
+        return Result(DENIED, "Reposition: a coordinate is infinite (NaN means 'not given')")
     tgt = target_from(nav, ned)
-    bad = fence_check_target(nav, tgt)
+    bad = check_position(nav, tgt)
     if bad:
         return Result(DENIED, f"Reposition: {bad}")
-    if tgt[2] > nav.ground_z - 0.2:
-        return Result(DENIED, "Reposition: target at or below the ground")
     yaw = yaw if yaw is not None and math.isfinite(yaw) else None
     enter_guided_task(nav, Task("goto", tgt, yaw=yaw, radius=nav.params.wp_radius))
     return Result(ACCEPTED)
 
 
+def _set_yaw(nav, yaw: float | None) -> None:
+    if yaw is not None:
+        nav._yaw_move = YawMove(nav.t, nav.ref_yaw, yaw, nav.params.yaw_rate)
+
+
+def _queue(nav, task: Task) -> None:
+    """Fly ``task`` now, or after the takeoff in progress (which stays)."""
+    if nav.tasks and nav.tasks[0].kind == "takeoff":
+        while len(nav.tasks) > 1:
+            nav.tasks.pop()
+    else:
+        nav.tasks.clear()
+    nav.tasks.append(task)
+
+
+def _follow(nav) -> Task | None:
+    """The GUIDED task a streamed target updates: the head, or the one queued after a takeoff."""
+    if not nav.tasks:
+        return None
+    if nav.tasks[0].kind == "takeoff":
+        return nav.tasks[1] if len(nav.tasks) > 1 else None
+    return nav.tasks[0]
+
+
+def _take_off_for(nav, height: float) -> None:
+    """Armed on the ground: a takeoff to ``height`` (at least the lowest takeoff height) first."""
+    h = max(height, lowest_takeoff(nav))
+    nav.tasks.clear()
+    nav.tasks.append(Task("takeoff", (nav.ref_p[0], nav.ref_p[1], -h)))
+    nav._say(f"GUIDED: taking off to {h:.1f} m for the target", SEV_NOTICE)
+
+
 def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: float | None) -> Result:
     if nav.mode != Mode.GUIDED:
         return Result(DENIED, "Position target: only in GUIDED")
-    if not nav.flying or not nav.armed:
-        return Result(TEMP_REJECTED, "Position target: not flying (take off first)")
+    if not nav.armed:
+        return Result(TEMP_REJECTED, "Position target: not armed")
+    if _has_inf(ned, velocity, (yaw,)):
+        return Result(DENIED, "Position target: a component is infinite (NaN means 'not given')")
     yaw = yaw if yaw is not None and math.isfinite(yaw) else None
     has_p = ned is not None and any(c is not None and math.isfinite(c) for c in ned)
     has_v = velocity is not None and all(c is not None and math.isfinite(c) for c in velocity)
-    head = nav.tasks[0] if nav.tasks else None
-    if has_p and not has_v:
+    on_ground = not nav.flying and not (nav.tasks and nav.tasks[0].kind == "takeoff")
+    head = _follow(nav)
+    tgt = None
+    if has_p:
         tgt = target_from(nav, ned)
-        bad = fence_check_target(nav, tgt)
+        if on_ground and -tgt[2] < lowest_height(nav) and tgt[2] <= nav.params.min_clearance:
+            return Result(ACCEPTED)        # a target on the ground, landed: stay there
+        bad = check_position(nav, tgt)
         if bad:
             return Result(DENIED, f"Position target: {bad}")
-        if head is not None and head.kind == "seek" and head.started:
+    if has_p and not has_v:
+        if on_ground:
+            _take_off_for(nav, -tgt[2])
+            head = None
+        if head is not None and head.kind == "seek":
             head.target = tgt              # streamed targets: retarget smoothly, whatever the velocity
-            head.ref.set_target(tgt)
-            if yaw is not None:
-                nav._yaw_move = YawMove(nav.t, nav.ref_yaw, yaw, nav.params.yaw_rate)
+            if head.started:
+                head.ref.set_target(tgt)
+            _set_yaw(nav, yaw)
             return Result(ACCEPTED)
-        nav.tasks.clear()
-        nav.tasks.append(Task("seek", tgt, yaw=yaw))
+        _queue(nav, Task("seek", tgt, yaw=yaw))
         return Result(ACCEPTED)
     if not has_v:
         return Result(DENIED, "Position target: neither a position nor a velocity")
-    P = nav.params
-    vel = [float(c) for c in velocity]
-    vh = math.hypot(vel[0], vel[1])
-    if vh > nav.speed:
-        vel[0], vel[1] = vel[0] * nav.speed / vh, vel[1] * nav.speed / vh
-    vel[2] = min(max(vel[2], -P.wp_speed_up), P.wp_speed_dn)
+    vel, hit = clamp_velocity(nav, velocity)
+    _announce_clamp(nav, hit)
+    if on_ground:
+        if has_p:
+            _take_off_for(nav, -tgt[2])
+        elif vel[2] < -CLIMB_VZ:
+            _take_off_for(nav, lowest_takeoff(nav))
+        elif any(vel):
+            return Result(DENIED, "Position target: on the ground a velocity must climb (vz < 0) to take off")
+        else:
+            return Result(ACCEPTED)        # zero velocity, landed: stay there
+        head = None
     if has_p:
-        tgt = target_from(nav, ned)
-        bad = fence_check_target(nav, tgt)
-        if bad:
-            return Result(DENIED, f"Position target: {bad}")
         task = Task("track", (tgt, tuple(vel)), yaw=yaw)
     else:
         if head is not None and head.kind == "velocity":
-            head.target, head.t_start = tuple(vel), nav.t
-            head.ref.target = list(vel)
-            if yaw is not None:
-                nav._yaw_move = YawMove(nav.t, nav.ref_yaw, yaw, P.yaw_rate)
+            head.target, head.t_msg = tuple(vel), nav.t
+            if head.started:
+                head.t_start = nav.t
+                head.ref.target = list(vel)
+            _set_yaw(nav, yaw)
             return Result(ACCEPTED)
         task = Task("velocity", tuple(vel), yaw=yaw)
-    nav.tasks.clear()
-    nav.tasks.append(task)
+    task.t_msg = nav.t
+    _queue(nav, task)
     return Result(ACCEPTED)

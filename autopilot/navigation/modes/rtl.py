@@ -1,4 +1,4 @@
-"""RTL: climb to RTL_ALT if lower, fly home at RTL_SPEED (0: WPNAV_SPEED), land; on the ground it disarms."""
+"""RTL: climb to RTL_ALT (at most NAV_ALT_MAX) if lower, fly home at RTL_SPEED (0: WPNAV_SPEED), land; on the ground it disarms."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ def rtl_tasks(nav, seq: int = -1) -> list[Task]:
     P = nav.params
     z = nav.ref_p[2]
     tasks = []
-    if P.rtl_alt > 0 and -z < P.rtl_alt:
-        z = -P.rtl_alt
+    rtl_alt = min(P.rtl_alt, P.alt_max)      # never above the vehicle's ceiling
+    if rtl_alt > 0 and -z < rtl_alt:
+        z = -rtl_alt
         tasks.append(Task("goto", (nav.ref_p[0], nav.ref_p[1], z), radius=max(P.wp_radius, 1.0)))
     tasks.append(Task("goto", (0.0, 0.0, z), radius=P.wp_radius))
     tasks.append(Task("land", seq=seq))
