@@ -218,7 +218,8 @@ def run(args) -> int:
                                  lambda g: make_controller(args.controller, model, g))
         core.guidance = guidance
     link = HilLink(port=BASE_PORT + args.instance, sysid=1 + args.instance,
-                   connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout)
+                   connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout,
+                   truth="stream" if args.feedback == "truth" else "once")   # truth asked for, not assumed
     rec = Recorder() if args.record else None
     check = None
     status, why = 0, ""
@@ -234,6 +235,9 @@ def run(args) -> int:
         while True:
             tick = link.recv_tick()
             t_us = tick.t_us
+            if truth_fb and tick.truth is None:
+                status, why = 1, missing_truth(t_us)
+                break
             if first:
                 first = False
                 if tick.truth is not None:
@@ -290,6 +294,12 @@ def run(args) -> int:
     if status not in (0, 130):
         print(f"error: autopilot: {why}", file=sys.stderr, flush=True)
     return status
+
+
+def missing_truth(t_us: int) -> str:
+    """The one-line reason a truth-fed core stops: the simulator sent no ODOMETRY with a tick."""
+    return (f"--feedback truth needs ODOMETRY (ground truth) with every tick; the simulator sent none with "
+            f"the tick at t = {t_us * 1e-6:.3f} s (it does not offer ground truth, or stopped): fly --feedback ekf")
 
 
 def _sigterm(_signo, _frame):

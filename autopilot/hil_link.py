@@ -7,18 +7,33 @@ its meaning are in ``autopilot.mavlink_hil``.  Every wait is bounded in wall tim
 closed or restarted simulator raises ``LinkLost`` with the reason, never a hang.  Malformed, truncated, stale
 or out-of-order messages are counted (``stats``) and dropped.
 
+Ground truth is asked for, never assumed: before its first HEARTBEAT (which a simulator waits for before it
+sends sensor data, as jMAVSim does), ``connect()`` sends COMMAND_LONG SET_MESSAGE_INTERVAL (511, param1 = 331
+ODOMETRY, param2 = one control period) when the core flies on truth (``truth="stream"``), or REQUEST_MESSAGE
+(512, param1 = 331: one instance, the launch pad for the filter's initial condition) when it flies on its filter
+(``truth="once"``); ``truth="none"`` asks nothing.  A simulator that does not offer ODOMETRY (Gazebo's plugin,
+jMAVSim) simply sends none: ``Tick.truth`` is None, and ``autopilot.__main__`` stops a truth-fed core with a
+one-line error naming ODOMETRY.  The simulator's COMMAND_ACK results are kept in ``acks``.
+
+DISTANCE_SENSOR counts as height only with orientation 25 (MAV_SENSOR_ROTATION_PITCH_270, downward); any other
+orientation is not the rangefinder this vehicle flies on: counted (``range_not_downward``) and ignored.
+
 No flight logic here: the loop that steps the core is ``autopilot.__main__``.
 """
 
 from __future__ import annotations
 
 import math
+import signal
 import socket
+import threading
 import time
 from typing import NamedTuple
 
 from . import mavlink_hil as M
 from .inputs import Sample, TruthSample
+
+TRUTH_REQUESTS = ("stream", "once", "none")
 
 
 class LinkError(RuntimeError):
@@ -63,7 +78,11 @@ class HilLink:
     LINGER_S = 1.0       # wall s a closing autopilot waits for the simulator to close its side
 
     def __init__(self, host: str = "127.0.0.1", port: int = 4560, sysid: int = 1, compid: int = 1,
-                 connect_timeout_s: float = 20.0, link_timeout_s: float = 5.0, estimate_every: int = 10):
+                 connect_timeout_s: float = 20.0, link_timeout_s: float = 5.0, estimate_every: int = 10,
+                 truth: str = "stream"):
+        if truth not in TRUTH_REQUESTS:
+            raise ValueError(f"truth must be one of {', '.join(TRUTH_REQUESTS)}, got {truth!r}")
+        self.truth_request = truth
         self.host, self.port = host, port
         self.connect_timeout_s, self.link_timeout_s = connect_timeout_s, link_timeout_s
         self.writer = M.Writer(sysid, compid)
@@ -74,7 +93,8 @@ class HilLink:
         self.n_ticks = 0
         self.peer_ended = False
         self.counts = {"out_of_order": 0, "incomplete_imu": 0, "other_imu_id": 0, "unexpected_msg": 0,
-                       "decode_error": 0}
+                       "decode_error": 0, "range_not_downward": 0, "truth_ticks": 0}
+        self.acks: dict[int, int] = {}     # command -> MAV_RESULT the simulator answered
         self._pending: list = []
         self._truth: TruthSample | None = None
         self._frames: list = []
@@ -116,12 +136,25 @@ class HilLink:
         s.settimeout(self._timeout)
         self.sock = s
         self.writer.buf.clear()
+        if self.truth_request == "stream":
+            from .core import CONTROL_PERIOD_US
+
+            M.add_command_long(self.writer, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.ODOMETRY.msgid, CONTROL_PERIOD_US)
+        elif self.truth_request == "once":
+            M.add_command_long(self.writer, M.MAV_CMD_REQUEST_MESSAGE, M.ODOMETRY.msgid)
+        # the heartbeat last: a simulator starts sending on it, with the requests above already in force
         M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_ACTIVE)
         self._send(self.writer.take())
 
     def close(self, announce: bool = True) -> None:
+        """Announce the end (HEARTBEAT POWEROFF) unless ``announce`` is False, close gracefully (bounded).  From
+        here on SIGINT/SIGTERM are ignored in the main thread: the process is ending, and a second signal
+        (mars-sitl's SIGTERM after the Ctrl-C both processes got) must not cut the close or the record."""
         if self.sock is None:
             return
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
         if announce:
             try:
                 M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_POWEROFF)
@@ -224,7 +257,11 @@ class HilLink:
             if mid == M.ODOMETRY.msgid:
                 if self.want_truth:
                     self._truth = M.decode_odometry(fr.payload)
+                    self.counts["truth_ticks"] += 1
             elif mid == M.DISTANCE_SENSOR.msgid:
+                if M.distance_orientation(fr.payload) != M.ROT_PITCH_270:
+                    self.counts["range_not_downward"] += 1     # not the height rangefinder: ignored
+                    return None
                 # time_boot_ms has only ms: the sample is stamped with the tick it arrives with (its own time)
                 ms = M.DISTANCE_SENSOR.struct.unpack(fr.payload)[0]
                 self._pending.append(M.decode_distance_sensor(fr.payload, ms * 1000))
@@ -241,6 +278,9 @@ class HilLink:
                     self.peer_ended = True
             elif mid == M.HIL_STATE_QUATERNION.msgid:
                 pass            # quantised truth for standard consumers; ODOMETRY is the exact one
+            elif mid == M.COMMAND_ACK.msgid:
+                cmd, result = M.decode_command_ack(fr.payload)
+                self.acks[cmd] = result
             else:
                 self.counts["unexpected_msg"] += 1
         except Exception:      # a frame that passed the CRC but does not decode: count, drop, go on
@@ -258,4 +298,5 @@ class HilLink:
         self._send(w.take())
 
 
-__all__ = ["HilLink", "LinkError", "LinkLost", "Sample", "Tick", "build_core", "initial_condition"]
+__all__ = ["TRUTH_REQUESTS", "HilLink", "LinkError", "LinkLost", "Sample", "Tick", "build_core",
+           "initial_condition"]

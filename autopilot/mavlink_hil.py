@@ -109,9 +109,11 @@ HIL_STATE_QUATERNION = _def("HIL_STATE_QUATERNION")
 POSITION_TARGET_LOCAL_NED = _def("POSITION_TARGET_LOCAL_NED")
 LOCAL_POSITION_NED = _def("LOCAL_POSITION_NED")
 ATTITUDE_QUATERNION = _def("ATTITUDE_QUATERNION")
+COMMAND_LONG = _def("COMMAND_LONG")
+COMMAND_ACK = _def("COMMAND_ACK")
 MESSAGES = {d.msgid: d for d in (HEARTBEAT, HIL_SENSOR, HIL_ACTUATOR_CONTROLS, DISTANCE_SENSOR, HIL_OPTICAL_FLOW,
                                  DEBUG_VECT, ODOMETRY, HIL_STATE_QUATERNION, POSITION_TARGET_LOCAL_NED,
-                                 LOCAL_POSITION_NED, ATTITUDE_QUATERNION)}
+                                 LOCAL_POSITION_NED, ATTITUDE_QUATERNION, COMMAND_LONG, COMMAND_ACK)}
 _CRC_EXTRA = {i: d.crc_extra for i, d in MESSAGES.items()}
 _LENGTH = {i: d.length for i, d in MESSAGES.items()}
 _V1_IDS = {i for i in MESSAGES if i < 256}
@@ -121,6 +123,12 @@ MAV_TYPE_COAXIAL = _mav.MAV_TYPE_COAXIAL
 MAV_AUTOPILOT_GENERIC = _mav.MAV_AUTOPILOT_GENERIC
 MAV_TYPE_GENERIC = _mav.MAV_TYPE_GENERIC
 MAV_AUTOPILOT_INVALID = _mav.MAV_AUTOPILOT_INVALID
+MAV_AUTOPILOT_PX4 = _mav.MAV_AUTOPILOT_PX4                          # 12: what PX4's simulator module says
+MAV_CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL    # 511
+MAV_CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
+MAV_RESULT_ACCEPTED = _mav.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED = _mav.MAV_RESULT_DENIED
+MAV_RESULT_UNSUPPORTED = _mav.MAV_RESULT_UNSUPPORTED
 
 
 def pymavlink_instance(sysid: int, compid: int):
@@ -392,6 +400,34 @@ def peer_said_goodbye(sock, parser, pending) -> bool:
     return False
 
 
+def add_command_long(w: Writer, command: int, *params: float, target_system: int = 0,
+                     target_component: int = 0, confirmation: int = 0) -> None:
+    """COMMAND_LONG with up to seven params (the rest 0); target 0/0 (broadcast), as PX4 sends its request."""
+    p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+    w.add(COMMAND_LONG, *p, command, target_system, target_component, confirmation)
+
+
+def decode_command_long(p: bytes) -> tuple[int, tuple]:
+    """-> (command, (param1, ..., param7))."""
+    v = COMMAND_LONG.struct.unpack(p)
+    return v[7], v[0:7]
+
+
+def add_command_ack(w: Writer, command: int, result: int, target_system: int = 0, target_component: int = 0) -> None:
+    w.add(COMMAND_ACK, command, result, 0, 0, target_system, target_component)
+
+
+def decode_command_ack(p: bytes) -> tuple[int, int]:
+    """-> (command, result)."""
+    v = COMMAND_ACK.struct.unpack(p)
+    return v[0], v[1]
+
+
+def distance_orientation(p: bytes) -> int:
+    """DISTANCE_SENSOR's ``orientation`` (MAV_SENSOR_ORIENTATION; 25 = ROT_PITCH_270 = downward)."""
+    return DISTANCE_SENSOR.struct.unpack(p)[6]
+
+
 # ---------------------------------------------------------------- messages: autopilot -> sitl
 def add_actuator_controls(w: Writer, t_us: int, controls, armed: bool, lockstep: bool = True) -> None:
     w.add(HIL_ACTUATOR_CONTROLS, t_us, LOCKSTEP_FLAG if lockstep else 0, *controls,
@@ -440,4 +476,4 @@ def _payload_of(adder, *args) -> bytes:
 
 
 __all__ = [n for n in dir() if n.isupper() or n.startswith(("add_", "decode_"))] + [
-    "Frame", "MsgDef", "Parser", "Writer", "pymavlink_instance", "range_exact"]
+    "Frame", "MsgDef", "Parser", "Writer", "distance_orientation", "pymavlink_instance", "range_exact"]

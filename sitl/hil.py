@@ -33,10 +33,12 @@ from __future__ import annotations
 
 import json
 import math
+import select
 import signal
 import socket
 import struct
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +59,9 @@ from .sensors import SensorParams, SensorSuite, split_overrides
 BASE_PORT = 4560
 MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (GCS 14550 + 10 N)
 SIM_SYSID, SIM_COMPID = 1, 200          # as Gazebo's plugin
-TRUTH_HSQ_EVERY = 10                    # HIL_STATE_QUATERNION every 10th tick (50 Hz); ODOMETRY every tick
+TRUTH_LOG_EVERY = 10                    # the record keeps the truth (ODOMETRY) every 10th tick: 50 Hz
+HSQ_DEFAULT_US = 20_000                 # HIL_STATE_QUATERNION at SET_MESSAGE_INTERVAL's "default rate": 50 Hz
+STEP_WAIT_S = 0.01                      # PX4 peer: wall s a tick waits for its answer, then holds (Gazebo's 10 ms)
 
 
 class SitlError(RuntimeError):
@@ -74,19 +78,30 @@ class PeerLost(RuntimeError):
 
 # ---------------------------------------------------------------- the link, simulator side
 class SimLink:
-    """TCP server for one autopilot; one ``send_tick`` and one ``recv_command`` per control tick."""
+    """TCP server for one autopilot; one ``send_tick`` and one ``recv_command`` per control tick.
+
+    Which lockstep: a peer whose HEARTBEAT says MAV_AUTOPILOT_PX4 (PX4's simulator module) answers once per
+    actuator update with the latest HIL_SENSOR time it has seen, so a tick may get no answer of its own; such a
+    tick waits at most ``step_wait_s`` (wall) for one, then holds the last command (``held_ticks``), as
+    Gazebo's plugin does.  Any other peer (ours) answers every tick: the wait is the link timeout, and the
+    flight is the in-process one bit for bit.  Either way a reply stamped t_j >= t_k answers every pending tick
+    up to t_j (``covered_ticks``: the command holds for them)."""
 
     LINGER_S = 1.0       # wall s the simulator waits, at the end of a run, for the autopilot to close its side
 
     def __init__(self, port: int, accept_timeout_s: float = 30.0, link_timeout_s: float = 5.0,
-                 home=JEZERO_HOME, radius_m: float = MARS_RADIUS_M):
+                 home=JEZERO_HOME, radius_m: float = MARS_RADIUS_M, step_wait_s: float = STEP_WAIT_S):
         self.port = port
         self.accept_timeout_s, self.link_timeout_s = accept_timeout_s, link_timeout_s
+        self.step_wait_s = step_wait_s
         self.home, self.radius_m = home, radius_m
         self.writer = M.Writer(SIM_SYSID, SIM_COMPID)
+        self.recorder = M.Writer(SIM_SYSID, SIM_COMPID)     # frames for the record only (truth not sent)
         self.parser = M.Parser()
-        self.counts = {"stale_commands": 0, "future_commands": 0, "unexpected_msg": 0, "decode_error": 0,
-                       "range_inexact": 0}
+        self.counts = {"stale_commands": 0, "future_commands": 0, "late_commands": 0, "unexpected_msg": 0,
+                       "decode_error": 0, "range_inexact": 0, "commands": 0, "covered_ticks": 0,
+                       "held_ticks": 0, "odometry_sent": 0, "hil_state_quaternion_sent": 0,
+                       "requests_accepted": 0, "requests_refused": 0, "peer_autopilot": -1}
         self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -101,15 +116,27 @@ class SimLink:
         self._setpoint = None
         self._timeout = link_timeout_s
         self.peer_heartbeat = False
+        self.px4 = False                   # the peer is PX4's simulator module (HEARTBEAT autopilot 12)
         self.tlog: bytearray | None = None
+        self._prelog = bytearray()         # the greeting's frames, for the tlog enabled after accept()
         self._rbuf = bytearray(65536)      # one receive buffer for the run (recv_into)
         self._rview = memoryview(self._rbuf)
+        # ground truth on request only: [interval us or None (off), next due t_us, one instance pending]
+        self._odo = [None, -1, False]
+        self._hsq = [None, -1, False]
+        self._answered = -1                # the latest reply's stamp: it answers every tick up to it
+        self._held = ((0.0,) * 16, False)  # the command in force (the latest reply's)
+        self._sent_t = -1                  # the latest HIL_SENSOR time sent
+        self._last_reply = 0.0             # wall time of the latest accepted reply (PX4 peer: link-loss check)
 
     @property
     def stats(self) -> dict:
         return {**self.parser.stats, **self.counts}
 
     def accept(self) -> None:
+        """Accept the autopilot, then wait (bounded) for its first HEARTBEAT before any sensor data, as jMAVSim
+        does (PX4 sends one at once for this reason): the requests sent before it (ground truth) apply from
+        tick 0."""
         self.srv.settimeout(self.accept_timeout_s)
         try:
             s, _ = self.srv.accept()
@@ -122,17 +149,54 @@ class SimLink:
         self._timeout = max(self.accept_timeout_s, self.link_timeout_s)
         s.settimeout(self._timeout)
         self.sock = s
+        self._greet()
+        self._last_reply = time.monotonic()
+
+    def _greet(self) -> None:
+        self.writer.log = self.parser.log = self._prelog     # the greeting goes into the record too
+        self.set_stamp(int(time.time() * 1e6))
+        try:
+            while not self.peer_heartbeat:
+                frames = self._frames
+                while frames and not self.peer_heartbeat:
+                    fr = frames.pop(0)
+                    if fr.msgid == M.HIL_ACTUATOR_CONTROLS.msgid:
+                        self.counts["stale_commands"] += 1      # an answer before any tick
+                    else:
+                        self._other(fr)
+                if self.peer_heartbeat:
+                    break
+                self._read(0, f"the autopilot sent no HEARTBEAT within {self._timeout:g} s of connecting "
+                              "(PX4 and our autopilot send one at once)")
+        finally:
+            self.writer.log = self.parser.log = None
 
     def enable_tlog(self) -> bytearray:
-        self.tlog = bytearray()
+        self.tlog = bytearray(self._prelog)
+        self._prelog = bytearray()
         self.writer.log = self.tlog
+        self.recorder.log = self.tlog
         self.parser.log = self.tlog
         return self.tlog
 
     def set_stamp(self, stamp_us: int) -> None:
         st = struct.pack(">Q", stamp_us)
         self.writer.stamp = st
+        self.recorder.stamp = st
         self.parser.stamp = st
+
+    @staticmethod
+    def _due(stream, t_us: int) -> bool:
+        """Whether a requested truth message goes out with the tick at ``t_us`` (and book the next one)."""
+        if stream[2]:
+            stream[2] = False
+            return True
+        iv = stream[0]
+        if iv is None or t_us < stream[1]:
+            return False
+        nxt = stream[1] + iv            # on the interval's grid from the first one sent (-1: none sent yet)
+        stream[1] = nxt if stream[1] >= 0 and nxt > t_us else t_us + iv
+        return True
 
     def send_tick(self, k: int, samples, truth) -> None:
         w = self.writer
@@ -149,16 +213,26 @@ class SimLink:
                 M.add_optical_flow(w, s)
             elif kind is TiltSample:
                 M.add_inclinometer(w, s)
-        if k % TRUTH_HSQ_EVERY == 0:
-            M.add_odometry(w, truth)
+        t = truth.t_us
+        keep = k % TRUTH_LOG_EVERY == 0            # the record keeps the truth at 50 Hz, asked for or not
+        if self._due(self._odo, t):
+            self.counts["odometry_sent"] += 1
+            if keep:
+                M.add_odometry(w, truth)
+            else:      # the link carries it every tick, the record every 10th (half the tlog's size)
+                log, w.log = w.log, None
+                M.add_odometry(w, truth)
+                w.log = log
+        elif keep and self.tlog is not None:
+            M.add_odometry(self.recorder, truth)   # in the record, not on the wire
+            self.recorder.buf.clear()
+        if self._due(self._hsq, t):
+            self.counts["hil_state_quaternion_sent"] += 1
             M.add_hil_state_quaternion(w, truth, self.home[0], self.home[1], self.home[2], self.radius_m)
-        else:   # the link carries exact truth every tick; the record keeps it at 50 Hz (half the tlog's size)
-            log, w.log = w.log, None
-            M.add_odometry(w, truth)
-            w.log = log
         if imu is None:
             raise SitlError("the sensor suite gave no IMU sample: HIL_SENSOR is the autopilot's clock")
         M.add_hil_sensor(w, imu)
+        self._sent_t = imu.t_us
         self._send(w.take())
 
     def send_end(self) -> None:
@@ -167,6 +241,7 @@ class SimLink:
             return
         try:
             M.add_heartbeat(self.writer, M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, M.MAV_STATE_POWEROFF)
+            self.sock.settimeout(self.LINGER_S)
             self.sock.sendall(self.writer.take())
             # graceful close: read what the autopilot still sends until it has closed its side (bounded), then
             # close: an unread answer would turn the close into a reset that could overtake the heartbeat,
@@ -194,55 +269,124 @@ class SimLink:
         HEARTBEAT (MAV_STATE_POWEROFF)."""
         return M.peer_said_goodbye(self.sock, self.parser, self._frames)
 
+    # ---- what the peer sends besides its answers
+    def _other(self, fr) -> None:
+        mid = fr.msgid
+        try:
+            if mid == M.POSITION_TARGET_LOCAL_NED.msgid:
+                self._setpoint = M.decode_position_target(fr.payload)
+            elif mid == M.HEARTBEAT.msgid:
+                _typ, autopilot, _base, status = M.decode_heartbeat(fr.payload)
+                if not self.peer_heartbeat:
+                    self.peer_heartbeat = True
+                    self.counts["peer_autopilot"] = autopilot
+                    if autopilot == M.MAV_AUTOPILOT_PX4:
+                        self.px4 = True
+                        self._odo = [None, -1, False]    # PX4 would take ODOMETRY as external vision
+                if status == M.MAV_STATE_POWEROFF:
+                    raise PeerEnded()
+            elif mid == M.COMMAND_LONG.msgid:
+                self._command(fr)
+            elif mid in (M.LOCAL_POSITION_NED.msgid, M.ATTITUDE_QUATERNION.msgid):
+                pass      # the estimate, for the record (already in the tlog)
+            else:
+                self.counts["unexpected_msg"] += 1
+        except PeerEnded:
+            raise
+        except Exception:
+            self.counts["decode_error"] += 1
+
+    def _command(self, fr) -> None:
+        """SET_MESSAGE_INTERVAL (param1 msgid, param2 us: -1 off, 0 default) and REQUEST_MESSAGE (one instance,
+        with the next tick) for ODOMETRY and HIL_STATE_QUATERNION; answered with COMMAND_ACK (with the next
+        tick).  ODOMETRY is refused to a PX4 peer."""
+        cmd, p = M.decode_command_long(fr.payload)
+        result = M.MAV_RESULT_UNSUPPORTED
+        if cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE):
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            stream = {M.ODOMETRY.msgid: self._odo, M.HIL_STATE_QUATERNION.msgid: self._hsq}.get(mid)
+            if stream is None:
+                result = M.MAV_RESULT_UNSUPPORTED
+            elif mid == M.ODOMETRY.msgid and self.px4:
+                result = M.MAV_RESULT_DENIED
+            elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+                stream[2] = True
+                result = M.MAV_RESULT_ACCEPTED
+            elif not math.isfinite(p[1]) or p[1] < -1:
+                result = M.MAV_RESULT_DENIED
+            else:
+                default = CONTROL_PERIOD_US if mid == M.ODOMETRY.msgid else HSQ_DEFAULT_US
+                stream[0] = None if p[1] == -1 else (default if p[1] == 0 else max(1, int(p[1])))
+                stream[1] = -1            # from the next tick on
+                result = M.MAV_RESULT_ACCEPTED
+        self.counts["requests_accepted" if result == M.MAV_RESULT_ACCEPTED else "requests_refused"] += 1
+        M.add_command_ack(self.writer, cmd, result, fr.sysid, fr.compid)     # goes out with the next tick
+
+    def _read(self, t_us: int, silent: str | None = None) -> None:
+        try:
+            n = self.sock.recv_into(self._rbuf)
+        except TimeoutError:
+            raise PeerLost(silent or f"autopilot silent for {self._timeout:g} s at t = {t_us * 1e-6:.3f} s "
+                           "(link lost)") from None
+        except ConnectionResetError:
+            raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run "
+                           "(connection reset)") from None
+        except OSError as exc:
+            raise PeerLost(f"autopilot link lost ({exc})") from None
+        if not n:
+            raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run")
+        self._frames = self.parser.feed(self._rview[:n])
+
     def recv_command(self, t_us: int):
         """-> (controls[16], armed, setpoint (n, e, d, yaw) or None) answering tick ``t_us``.  Bounded."""
+        if self._answered >= t_us:           # a reply stamped later already answered this tick: it holds
+            self.counts["covered_ticks"] += 1
+            return self._held[0], self._held[1], None
+        deadline = None
         while True:
             frames = self._frames
             while frames:
                 fr = frames.pop(0)
-                mid = fr.msgid
+                if fr.msgid != M.HIL_ACTUATOR_CONTROLS.msgid:
+                    self._other(fr)
+                    continue
                 try:
-                    if mid == M.HIL_ACTUATOR_CONTROLS.msgid:
-                        tc, _flags, controls, mode = M.decode_actuator_controls(fr.payload)
-                        sp, self._setpoint = self._setpoint, None
-                        if tc < t_us:
-                            self.counts["stale_commands"] += 1
-                            continue
-                        if tc > t_us:
-                            self.counts["future_commands"] += 1
-                            continue
-                        if self._timeout != self.link_timeout_s:
-                            self._timeout = self.link_timeout_s
-                            self.sock.settimeout(self._timeout)
-                        return controls, bool(mode & M.MODE_ARMED), sp
-                    if mid == M.POSITION_TARGET_LOCAL_NED.msgid:
-                        ms, sp = M.decode_position_target(fr.payload)
-                        self._setpoint = sp if ms == t_us // 1000 else None
-                    elif mid == M.HEARTBEAT.msgid:
-                        self.peer_heartbeat = True
-                        if M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
-                            raise PeerEnded()
-                    elif mid in (M.LOCAL_POSITION_NED.msgid, M.ATTITUDE_QUATERNION.msgid):
-                        pass      # the estimate, for the record (already in the tlog)
-                    else:
-                        self.counts["unexpected_msg"] += 1
-                except PeerEnded:
-                    raise
+                    tc, _flags, controls, mode = M.decode_actuator_controls(fr.payload)
                 except Exception:
                     self.counts["decode_error"] += 1
-            try:
-                n = self.sock.recv_into(self._rbuf)
-            except TimeoutError:
-                raise PeerLost(f"autopilot silent for {self._timeout:g} s at t = {t_us * 1e-6:.3f} s "
-                               "(link lost)") from None
-            except ConnectionResetError:
-                raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run "
-                               "(connection reset)") from None
-            except OSError as exc:
-                raise PeerLost(f"autopilot link lost ({exc})") from None
-            if not n:
-                raise PeerLost(f"autopilot closed the link at t = {t_us * 1e-6:.3f} s without ending the run")
-            self._frames = self.parser.feed(self._rview[:n])
+                    continue
+                sp, self._setpoint = self._setpoint, None
+                if tc > self._sent_t:
+                    self.counts["future_commands"] += 1     # stamped after every tick sent: not an answer
+                    continue
+                armed = bool(mode & M.MODE_ARMED)
+                if tc < t_us:
+                    if self.px4 and tc > self._answered:    # the answer to a tick that held: in force now
+                        self._answered, self._held = tc, (controls, armed)
+                        self.counts["late_commands"] += 1
+                    else:
+                        self.counts["stale_commands"] += 1
+                    continue
+                self._answered, self._held = tc, (controls, armed)
+                self.counts["commands"] += 1
+                if self._timeout != self.link_timeout_s:
+                    self._timeout = self.link_timeout_s
+                    self.sock.settimeout(self._timeout)
+                if self.px4:
+                    self._last_reply = time.monotonic()
+                sp = sp[1] if sp is not None and sp[0] == tc // 1000 else None
+                return controls, armed, sp
+            if self.px4:       # a tick PX4 may never answer on its own (no actuator update): bounded wait
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + self.step_wait_s
+                if now - self._last_reply > self._timeout:
+                    raise PeerLost(f"autopilot sent no HIL_ACTUATOR_CONTROLS for {self._timeout:g} s at "
+                                   f"t = {t_us * 1e-6:.3f} s (link lost)")
+                if now >= deadline or not select.select((self.sock,), (), (), deadline - now)[0]:
+                    self.counts["held_ticks"] += 1
+                    return self._held[0], self._held[1], None
+            self._read(t_us)
 
     def close(self) -> None:
         for s in (self.sock, self.srv):
@@ -272,6 +416,7 @@ class SitlConfig:
     record: str | None = None
     accept_timeout_s: float = 30.0
     link_timeout_s: float = 5.0
+    step_wait_s: float = STEP_WAIT_S   # a PX4 peer's tick waits this long (wall s) for its answer, then holds
 
 
 def parse_floats(text: str, n_min: int, n_max: int, what: str) -> tuple:
@@ -371,7 +516,7 @@ def warm_up(cfg: SitlConfig) -> None:
 def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     side, x0, duration, keep = build_plant_side(cfg) if built is None else built
     port = BASE_PORT + cfg.instance
-    link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home)
+    link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home, step_wait_s=cfg.step_wait_s)
     tlog = None
     status, why = 0, ""
     wall0 = time.perf_counter()
@@ -432,9 +577,11 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     except PeerLost as exc:
         status, why = 1, str(exc)
     except KeyboardInterrupt:
+        _ignore_stop_signals()             # a second Ctrl-C / the launcher's SIGTERM must not cut the record
         status, why = 130, "interrupted"
         link.send_end()
     finally:
+        _ignore_stop_signals()             # from here the run only finishes its record and summary
         link.close()
         if tlog is not None:
             tlog.close()
@@ -458,6 +605,14 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
 
 def _sigterm(_signo, _frame):
     raise KeyboardInterrupt
+
+
+def _ignore_stop_signals() -> None:
+    """Ignore SIGINT/SIGTERM from now on (the run is ending: the record is flushed and the summary printed
+    whatever else arrives; mars-sitl sends SIGTERM after the Ctrl-C both processes got)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def add_flags(ap) -> None:
@@ -505,6 +660,8 @@ def main(argv=None) -> int:
     ap.add_argument("--record", default=None, metavar="FILE.npz", help="save the plant-side flight log")
     ap.add_argument("--accept-timeout", type=float, default=30.0, help="wall s to wait for the autopilot")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of autopilot silence = link lost")
+    ap.add_argument("--step-wait", type=float, default=STEP_WAIT_S,
+                    help="PX4 peer only: wall s a tick waits for its answer before the last command holds")
     args = ap.parse_args(argv)
     try:
         cfg = config_from_args(args)
@@ -514,12 +671,14 @@ def main(argv=None) -> int:
             parse_floats(args.start.split(":", 1)[1], 1, 1, "--start hover:ALT")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise P.ParamError(f"--duration must be > 0 s, got {args.duration}")
-        for name, val in (("--accept-timeout", args.accept_timeout), ("--link-timeout", args.link_timeout)):
+        for name, val in (("--accept-timeout", args.accept_timeout), ("--link-timeout", args.link_timeout),
+                          ("--step-wait", args.step_wait)):
             if not (math.isfinite(val) and val > 0):
                 raise P.ParamError(f"{name} must be > 0 s, got {val}")
         cfg.scenario, cfg.start, cfg.duration = args.scenario, args.start, args.duration
         cfg.log_dir, cfg.record = args.log, args.record
         cfg.accept_timeout_s, cfg.link_timeout_s = args.accept_timeout, args.link_timeout
+        cfg.step_wait_s = args.step_wait
         built = build_plant_side(cfg)   # the plant setup, checked before listening (one-line errors)
     except (P.ParamError, ValueError, OSError, TrimError) as exc:
         print(f"error: {exc}", file=sys.stderr)

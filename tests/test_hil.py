@@ -191,13 +191,13 @@ def test_unknown_message_and_random_bytes_never_raise():
     rnd = random.Random(3)
     p = M.Parser()
     m = _pm()
-    other = m.heartbeat_encode(6, 8, 0, 0, 4).pack(m) + m.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0,
-                                                                                0).pack(m)
+    other = m.heartbeat_encode(6, 8, 0, 0, 4).pack(m) + m.sys_status_encode(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0,
+                                                                              0, 0, 0).pack(m)
     good = _valid_stream(2)
     blob = bytes(rnd.randrange(256) for _ in range(5000))
     out = p.feed(blob + other + good)
     assert [f.msgid for f in out][-4:] == [107, 331, 107, 331]
-    assert p.stats["unknown_msgid"] >= 1       # COMMAND_LONG is not on this link
+    assert p.stats["unknown_msgid"] >= 1       # SYS_STATUS is not on this link
 
 
 def test_autopilot_link_counts_out_of_order_and_incomplete():
@@ -257,6 +257,19 @@ class _Stderr:
     def first(self, needle: str) -> float:
         """When the first line containing ``needle`` arrived (inf: never)."""
         return next((t for t, line in self.lines if needle in line), math.inf)
+
+
+def _readline(proc, timeout: float) -> str:
+    """The child's next stderr line, waiting at most ``timeout`` s (the read runs in a thread: a child that
+    never writes fails the test instead of hanging it; the thread ends when the test kills the child)."""
+    import threading
+
+    got: list[str] = []
+    t = threading.Thread(target=lambda: got.append(proc.stderr.readline()), daemon=True)
+    t.start()
+    t.join(timeout)
+    assert got, f"pid {proc.pid} wrote no line within {timeout:g} s"
+    return got[0]
 
 
 REPORT_S = 5.0        # a lost peer is reported (the error line printed) within this many wall s ...
@@ -352,6 +365,8 @@ def test_sitl_reports_a_vanished_autopilot_and_counts_garbage():
                 time.sleep(0.1)
         s.settimeout(20)
         w, p = M.Writer(1, 1), M.Parser()
+        M.add_heartbeat(w, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_ACTIVE)
+        s.sendall(w.take())                   # the simulator sends nothing before the peer's first heartbeat
         ticks = 0
         while ticks < 30:
             for f in p.feed(s.recv(65536)):
@@ -385,7 +400,7 @@ def test_killing_the_sitl_process_stops_the_autopilot():
     sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "1"])
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--check", "hover", "--link-timeout", "3"])
     try:
-        line = ap.stderr.readline()            # "autopilot: instance 44 ... on tcp:..." once connected
+        line = _readline(ap, 60)               # "autopilot: instance 44 ... on tcp:..." once connected
         assert f"autopilot: instance {inst}" in line, line
         time.sleep(1.0)
         assert ap.poll() is None
@@ -408,7 +423,7 @@ def test_killing_the_autopilot_process_stops_the_sitl():
     sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "1", "--link-timeout", "3"])
     ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--check", "hover"])
     try:
-        line = ap.stderr.readline()
+        line = _readline(ap, 60)
         assert f"autopilot: instance {inst}" in line, line
         time.sleep(1.0)
         assert sim.poll() is None
