@@ -195,7 +195,7 @@ def test_flight_below_ground_target_refused_then_a_descending_velocity_touches_d
     # the case: a 20 Hz stream of z = +1 m for 5 s -> refused, the vehicle keeps hovering;
     # then a descending velocity stream -> slowed to LAND_SPEED near the ground, touchdown, disarm, no slide
     below = _stream(7.0, 12.0, lambda nav: nav.set_position_target((0.0, 0.0, 1.0), None, None))
-    down = _stream(12.0, 22.0, lambda nav: nav.set_position_target(None, (0.0, 0.0, 0.8), None))
+    down = _stream(12.0, 22.0, lambda nav: nav.set_position_target(None, (0.5, 0.0, 0.8), None))
     nav, sc, log = fly(GUIDED_2M + below + down, 22.0)
     assert all(r.code == 2 and "at or below the ground" in r.text for t, r in sc.results if 7.0 <= t < 11.99)
     x7, x12 = at(log, 7.0), at(log, 11.99)
@@ -203,8 +203,9 @@ def test_flight_below_ground_target_refused_then_a_descending_velocity_touches_d
     td = [t for t, e in sc.events if e.kind == "statustext" and "touchdown detected in GUIDED (velocity)" in e.text]
     assert td and td[0] < 12.0 + 2.0 / 0.8 + 2.0, td                 # ~1.2 m at 0.8, the last metre at 0.5
     assert not nav.armed and not nav.core.armed and not nav.flying
-    assert any("descending at LAND_SPEED" in s for s in sc.texts())
-    i = log.t > td[0] - 1.0
+    assert any("as a landing" in s for s in sc.texts())
+    contact = log.t[np.argmax((log.t > 12.0) & (log.state[:, 2] > REST_Z - 0.02))]
+    i = log.t > contact
     assert np.ptp(log.state[i, 0]) < 0.05 and np.ptp(log.state[i, 1]) < 0.05      # no slide along the ground
     vz = np.gradient(log.state[:, 2], log.t)
     j = (log.t > 12.0) & (log.state[:, 2] > -0.7) & (log.state[:, 2] < -0.4)
@@ -239,7 +240,6 @@ def test_flight_guided_position_stream_from_the_ground_takes_off_and_arrives():
     assert "GUIDED: taking off to 3.0 m for the target" in sc.texts()
 
 
-@pytest.mark.slow
 def test_flight_a_velocity_beyond_the_limit_flies_at_the_limit():
     fast = _stream(6.0, 22.0, lambda nav: nav.set_position_target(None, (8.0, 0.0, 0.0), None))
     nav, sc, log = fly(GUIDED_2M + fast, 22.0)

@@ -120,18 +120,19 @@ def _on_ground(nav, t: float, tf: float | None) -> bool:
 
 
 def _limit_velocity(nav, task: Task) -> None:
-    """The commanded velocity, with a climb stopped at NAV_ALT_MAX and a descent below LAND_FINAL_H slowed to
-    LAND_SPEED (each announced once per task)."""
+    """The commanded velocity, with a climb stopped at NAV_ALT_MAX, and a descent below LAND_FINAL_H flown as a
+    landing: at most LAND_SPEED, the horizontal velocity brought to zero so it touches down level, without
+    sliding (each announced once per task)."""
     P = nav.params
     ref: VelocityTrack = task.ref
     vel = list(task.target)
     h_ref = nav.ground_z - ref.p[2]
-    if vel[2] > P.land_speed and h_ref < P.land_final_height:
-        vel[2] = P.land_speed
+    if vel[2] > 0.0 and h_ref < P.land_final_height:
+        vel = [0.0, 0.0, min(vel[2], P.land_speed)]
         if "slow" not in task.phase:
             task.phase += "slow"
-            nav._say(f"GUIDED: descending at LAND_SPEED {P.land_speed:g} m/s below {P.land_final_height:g} m",
-                     SEV_NOTICE)
+            nav._say(f"GUIDED: descending below {P.land_final_height:g} m as a landing (at most LAND_SPEED "
+                     f"{P.land_speed:g} m/s, no horizontal speed)", SEV_NOTICE)
     if vel[2] < 0.0 and -ref.p[2] + 0.5 * ref.v[2] ** 2 / P.wp_accel >= P.alt_max:
         vel[2] = 0.0
         if "ceiling" not in task.phase:

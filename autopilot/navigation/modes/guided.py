@@ -10,8 +10,9 @@ Every target is checked before it is flown (``check_position``, ``clamp_velocity
   the resting height -- is refused, as is one outside the fence (FENCE_ALT_MAX, FENCE_RADIUS, the uploaded
   fence zones) or above NAV_ALT_MAX (the vehicle's limit, fence or not);
 - a velocity beyond NAV_VEL_MAX_XY (horizontal), NAV_VEL_MAX_UP / _DN is clamped (direction kept
-  horizontally), announced once per stream; in flight the velocity task stops a climb at NAV_ALT_MAX and slows
-  a descent to LAND_SPEED below LAND_FINAL_H, then the touchdown detector disarms on the ground.  The fence
+  horizontally), announced once per stream; in flight the velocity task stops a climb at NAV_ALT_MAX and flies
+  a descent below LAND_FINAL_H as a landing (LAND_SPEED at most, horizontal speed brought to zero), then the
+  touchdown detector disarms on the ground.  The fence
   holds velocities through its failsafe (FENCE_ACTION), as it does for every mode;
 - velocity and track targets are a stream: GUID_TIMEOUT s after the last one the vehicle stops (at
   BRAKE_ACCEL) and holds where it is.  A position target is a place to be, flown to the end (no timeout).
