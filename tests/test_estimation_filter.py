@@ -16,6 +16,7 @@ import pytest
 from test_estimation_synth import G_MARS, SensorSpec, Trajectory, att_error_deg, fly, make_stream
 
 from autopilot.estimation import EkfParamError, EkfParams, EstimatorError, NavFilter
+from autopilot.estimation.consistency import attitude_split
 from autopilot.estimation.params import MAV_NAME_MAX, MAV_PREFIX, by_mav_name, describe
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample
 
@@ -80,14 +81,18 @@ def test_biases_and_leveling_on_the_ground():
     xn, P = est.filter_state
     t = est.status.filter_t_us * 1e-6
     q_true = TRAJ.quat(np.array([t]))[0]
-    assert att_error_deg(q_true, xn[6:10]) < 0.05
+    # (issue 13) the inclinometer is modelled as bias-dominated (EkfParams.tilt_noise 0.112 deg: turn-on bias
+    # 0.1 and noise 0.05 per axis) and fused only while the filter's tilt sigma exceeds that, so the level
+    # comes from one reading plus accelerometer leveling, not from averaging every 10 Hz reading; this
+    # stream's inclinometer has white noise 0.05 deg per axis: one reading leaves ~0.07 deg (measured 0.050)
+    assert att_error_deg(q_true, xn[6:10]) < 0.1
     spec = s.spec
     np.testing.assert_allclose(xn[10:13], spec.gyro_bias, atol=3e-4)
     np.testing.assert_allclose(xn[13:15], spec.accel_bias[:2], atol=0.01)
     assert est.status.healthy and est.status.on_ground
     # the output predictor gives the same attitude at the newest sample
     o = est.output()
-    assert att_error_deg(TRAJ.quat(np.array([est.status.t_us * 1e-6]))[0], o.quaternion) < 0.05
+    assert att_error_deg(TRAJ.quat(np.array([est.status.t_us * 1e-6]))[0], o.quaternion) < 0.1
     np.testing.assert_allclose(o.position, [0, 0, -0.2], atol=0.01)
 
 
@@ -151,14 +156,18 @@ def test_flight6_stamp_shift_rejected_with_time_checks_and_corrupts_without():
     # with checks on the estimate coasts on IMU + rangefinder (bounded, slowly drifting); trusting the
     # stamps, every frame "corrects" phantom errors and velocity and attitude are corrupted.  Open loop on
     # this gentle synthetic trajectory the corruption is moderate (measured, seed 1: velocity rms 0.078
-    # against 0.040 m/s coasting, attitude 0.20 against 0.12 deg); in closed loop it feeds back into the
+    # against 0.040 m/s coasting, tilt 0.149 against 0.076 deg); in closed loop it feeds back into the
     # controller and oscillates (tests/test_flight6.py)
     w = on.window(20.0, 35.0)
     v_on, v_off = on.rms(on.vel_err(), w), off.rms(off.vel_err(), w)
-    a_on, a_off = on.rms(on.att_err_deg(), w), off.rms(off.att_err_deg(), w)
+    # (issue 13) attitude judged on tilt, the observable part the phantom corrections act on; heading is
+    # unaided and drifts the same with or without the checks (measured, seed 1: heading rms 0.212 deg in
+    # both; tilt 0.076 coasting against 0.149 deg trusting the stamps; velocity 0.040 against 0.077 m/s)
+    t_on, t_off = (np.degrees(attitude_split(r.truth_quat, r.quat)[0]) for r in (on, off))
+    a_on, a_off = on.rms(t_on, w), off.rms(t_off, w)
     assert v_on < 0.1 and a_on < 0.5
     assert v_off > 1.5 * v_on and off.vel_err()[w].max() > 1.5 * on.vel_err()[w].max()
-    assert a_off > 1.5 * a_on and off.att_err_deg()[w].max() > 1.5 * on.att_err_deg()[w].max()
+    assert a_off > 1.5 * a_on and t_off[w].max() > 1.5 * t_on[w].max()
     assert off.statuses[-1].time_checks.failures == 0          # nothing noticed it
 
 
@@ -298,13 +307,19 @@ def test_zero_rate_aiding_only_at_rest(at_rest):
         est.handle(ImuSample(k * 2000, tuple(g), (0.0, 0.0, -G_MARS)))
         if k % 50 == 0:
             est.handle(TiltSample(k * 2000, 0.0, 0.0, True))
+        if k % 10 == 0:       # the rangefinder on its feet (armed, the vertical is observed by it alone)
+            est.handle(RangeSample(k * 2000, 0.2 - EkfParams().rng_pos_z, 0.05, 40.0))
     o = est.output()
     yaw_est = math.atan2(2 * (o.quaternion[0] * o.quaternion[3]), 1 - 2 * o.quaternion[3] ** 2)
     xn, _ = est.filter_state
-    assert est.aligned and est.status.healthy
+    assert est.aligned and est.status.healthy, est.status.reasons
     if at_rest:
+        # (issue 13) the gyro-bias prior is the alignment's own (noise-free here: its floor, 1e-5 rad/s), so a
+        # 3 mrad/s change at rest is rejected as inconsistent ... until rej_max rejections reset the states
+        # zero-rate aiding observes (velocity and gyro bias), announced as a ground reset
         assert xn[12] == pytest.approx(b[2] + turn, abs=3e-4)     # the reading is the bias
-        assert abs(yaw_est) < 0.2 * yaw
+        assert est.status.ground.resets >= 1
+        assert abs(yaw_est) < 0.5 * yaw                           # the heading turned only until the reset
     else:
         assert xn[12] == pytest.approx(b[2], abs=1e-4)            # the aligned bias is kept
         assert yaw_est == pytest.approx(yaw, rel=0.05)            # and the turn is followed

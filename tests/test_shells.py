@@ -43,7 +43,12 @@ def test_same_seed_same_flight_bit_for_bit(flights, feedback):
     assert np.array_equal(la.u, lb.u) and np.array_equal(la.ref, lb.ref)
     assert np.array_equal(la.saturated, lb.saturated)
     assert np.array_equal(la.est, lb.est, equal_nan=True)
-    skip = {"_log", "wall_time_s", "shell", "link", "instance"}
+    # (the filter-consistency figures need the filter's record, kept in process only: est_heading_sigma_deg,
+    # est_heading_max_sigmas, est_nees, est_nis, est_resets; see sitl/scenarios/run.py nav_figures)
+    nav = {"est_heading_sigma_deg", "est_heading_max_sigmas", "est_nees", "est_nis", "est_resets"}
+    skip = {"_log", "wall_time_s", "shell", "link", "instance"} | nav
+    if feedback == "ekf":
+        assert nav <= set(a)
     assert {k: v for k, v in a.items() if k not in skip} == {k: v for k, v in b.items() if k not in skip}
     if feedback == "ekf":
         assert "est_vel_rms_mps" in b and "innovation_rejects" in b

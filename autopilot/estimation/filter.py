@@ -510,13 +510,20 @@ class NavFilter:
             stationary.model_horizontal(self._xn, self._st_cfg)
         if not self._fuse(src, m, self.p.gnd_gate, d[0]) \
                 and src.consecutive >= self.p.rej_max:
-            # told "on the ground" but the velocity estimate disagrees persistently (landed on a drifted
-            # estimate): the flight software knows better -- reset the velocity to rest
+            # told "on the ground" but the estimate disagrees persistently (landed on a drifted velocity, or
+            # at rest with a gyro bias that moved more than its variance allows): the flight software knows
+            # better -- reset the states this aiding observes: the velocity to rest and, at rest, the gyro
+            # bias to the mean gyro (announced in the ground source's resets, as EKF2 does its resets)
             self._xn[3:6] = 0.0
             P = self._ekf.P
             P[3:6, :] = 0.0
             P[:, 3:6] = 0.0
             P[3:6, 3:6] = np.eye(3) * self.p.zvel_noise ** 2
+            if at_rest:
+                self._xn[10:13] = d[2:5] / dt
+                P[9:12, :] = 0.0
+                P[:, 9:12] = 0.0
+                P[9:12, 9:12] = np.eye(3) * self.p.zrate_noise ** 2
             src.resets += 1
             src.consecutive = 0
             if self._rec is not None:

@@ -216,15 +216,39 @@ def est_metrics(log) -> dict:
     att = 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
     path = float(np.sum(np.linalg.norm(np.diff(x[:, 0:2], axis=0), axis=1)))
     drift = float(np.linalg.norm(dp[-1, 0:2]))
+    from autopilot.estimation.consistency import attitude_split
+
+    tilt, head = attitude_split(q, qe)       # observable tilt and unaided heading, apart
     return {
         "est_pos_err_max_m": float(np.max(np.linalg.norm(dp, axis=1))),
         "est_pos_drift_pct": (100.0 * drift / path) if path > 1e-6 else None,
         "est_vel_rms_mps": float(np.sqrt(np.mean(np.sum(dv**2, axis=1)))),
         "est_att_rms_deg": float(np.degrees(np.sqrt(np.mean(att**2)))),
+        "est_tilt_rms_deg": float(np.degrees(np.sqrt(np.mean(tilt**2)))),
+        "est_heading_rms_deg": float(np.degrees(np.sqrt(np.mean(head**2)))),
         "est_height_rms_m": float(np.sqrt(np.mean(dp[:, 2] ** 2))),
         "est_final_horizontal_err_m": drift,
         "path_length_m": path,
     }
+
+
+def nav_record_path(log_path) -> Path:
+    """Where the filter record of a flight log goes: beside it, ``NAME.nav.npz``."""
+    p = Path(log_path)
+    stem = p.name[:-4] if p.name.endswith(".npz") else p.name
+    return p.with_name(stem + ".nav.npz")
+
+
+def nav_figures(log, record, estimator) -> dict:
+    """Consistency figures from the filter's record (``autopilot.estimation.consistency.figures``): heading
+    sigma, NEES per group, NIS per source, resets (the tilt / heading rms come from ``est_metrics``)."""
+    from autopilot.estimation.consistency import figures
+
+    p = estimator.p
+    f = figures(log.t, log.state, log.est, record.arrays(), (p.imu_pos_x, p.imu_pos_y, p.imu_pos_z))
+    f.pop("est_tilt_rms_deg", None)
+    f.pop("est_heading_rms_deg", None)
+    return f
 
 
 def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingenuity", seed: int = 0,
@@ -267,13 +291,21 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         sensors = SensorSuite(fs.sensor_params, seed, v) if feedback == "ekf" else None
         core = build_core(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at), feedback, ekf_params)
         estimator = core.estimator
+        nav_rec = None
         if estimator is not None:
             core.guidance = TimeFaultLanding(core.guidance, estimator, rest)
+            from autopilot.estimation.record import FilterRecord
+
+            nav_rec = FilterRecord()          # every input, fusion and the state at 20 Hz (reads only)
+            estimator.attach_record(nav_rec)
         runner = InProcessRunner(v, e, core, seed=seed, u0=fs.u0, sensors=sensors)
         log = runner.run(fs.x0, sc.duration, on_ground=fs.on_ground)
         core_landed = core.landed
         if estimator is not None:
             extra["innovation_rejects"] = innovation_rejects(estimator)
+            extra.update(nav_figures(log, nav_rec, estimator))
+            if log_path:
+                extra["nav_record"] = str(nav_rec.save(nav_record_path(log_path)))
             tc = estimator.status.time_checks
             if tc.fault:       # (only then: the lockstep shell's JSON is the same key for key otherwise)
                 extra["camera_time_fault"] = {"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
