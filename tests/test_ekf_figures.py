@@ -23,7 +23,8 @@ from autopilot.estimation import EkfParams
 from sitl.scenarios.run import run_scenario
 
 EST_KEYS = ("est_pos_err_max_m", "est_pos_drift_pct", "est_vel_rms_mps", "est_att_rms_deg", "est_height_rms_m",
-            "innovation_rejects")
+            "innovation_rejects", "est_tilt_rms_deg", "est_heading_rms_deg", "est_heading_sigma_deg", "est_nees",
+            "est_nis")
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,18 @@ def test_complex_gust_with_the_filter_meets_the_issue_figures(gust):
     assert set(o["innovation_rejects"]) >= {"range", "flow", "tilt", "ground", "level", "flow_time"}
     assert o["stable"] and o["landed"] and not o["warnings"]
     assert o["est_vel_rms_mps"] <= 0.05, o["est_vel_rms_mps"]
-    assert o["est_att_rms_deg"] <= 0.5, o["est_att_rms_deg"]
+    # (issue 13) attitude split: tilt (observable) against its target, heading (unaided) against the
+    # filter's own sigma; measured seed 0: tilt 0.071 deg, heading 0.471 deg rms, at most 1.44 sigma, sigma
+    # 0.42 deg at the end (the total, 0.476 deg, stays under the old 0.5 by luck, not by design)
+    assert o["est_tilt_rms_deg"] <= 0.3, o["est_tilt_rms_deg"]
+    assert o["est_heading_max_sigmas"] <= 3.0, o["est_heading_max_sigmas"]
+    assert 0.0 < o["est_heading_sigma_deg"] < 1.0
+    assert {k: e["dim"] for k, e in o["est_nees"].items()} == {"tilt": 2, "heading": 1, "velocity": 3,
+                                                             "position": 3}
+    assert {"range", "flow"} <= set(o["est_nis"]) and o["est_nis"]["flow"]["dim"] == 2
+    for src in ("range", "flow"):
+        e = o["est_nis"][src]
+        assert 0.3 * e["dim"] <= e["value"] <= 3.0 * e["dim"], (src, e)
     assert o["est_height_rms_m"] <= 0.05, o["est_height_rms_m"]
     assert o["est_pos_drift_pct"] <= 2.0, o["est_pos_drift_pct"]
     assert o["rms_error_m"] <= 0.3, o["rms_error_m"]          # true position against the reference
