@@ -76,7 +76,7 @@ def test_takeoff_height_and_speed_change_are_held_to_the_limits():
     nav, core = make(NavParams(fence_enable=0.0))
     nav.set_mode(Mode.GUIDED)
     nav.arm()
-    for h, why in [(0.5, "lowest takeoff height"), (-1.0, "lowest takeoff height"), (35.0, "NAV_ALT_MAX"),
+    for h, why in [(0.3, "lowest takeoff height"), (-1.0, "lowest takeoff height"), (35.0, "NAV_ALT_MAX"),
                    (math.inf, "not a number")]:
         r = nav.takeoff(h)
         assert r.code == 2 and why in r.text, (h, r)
@@ -176,7 +176,7 @@ def test_on_the_ground_a_target_takes_off_a_ground_target_stays():
     nav2.arm()
     assert nav2.set_position_target(None, (0.0, 0.0, -1.0), None).code == 0     # a climb: takes off
     assert [k.kind for k in nav2.tasks] == ["takeoff", "velocity"]
-    assert -nav2.tasks[0].target[2] == pytest.approx(-REST_Z + P0.boost_height + P0.min_clearance)
+    assert -nav2.tasks[0].target[2] == pytest.approx(-REST_Z + 1.0)
     nav3, _ = make()
     nav3.set_mode(Mode.GUIDED)
     assert nav3.set_position_target((0.0, 0.0, -3.0), None, None).code == 1      # disarmed
@@ -248,3 +248,12 @@ def test_flight_a_velocity_beyond_the_limit_flies_at_the_limit():
     assert np.abs(vn[i] - P0.vel_max_xy).max() < 0.2
     assert [s for s in sc.texts() if "clamped" in s] == [
         "GUIDED: velocity clamped: horizontal 8.0 m/s to NAV_VEL_MAX_XY 5 m/s"]
+
+
+def test_flight_a_takeoff_lower_than_the_boost_height_completes():
+    # 0.5 m: below the end of the boost (TKOFF_BOOST_H above the resting height); the takeoff still ends
+    nav, sc, log = fly([(0.2, lambda nav: nav.set_mode(Mode.GUIDED)), (0.3, lambda nav: nav.arm()),
+                        (0.4, lambda nav: nav.takeoff(0.5))], 8.0)
+    assert sc.results[-1][1].code == 0
+    assert abs(-log.state[-1, 2] - 0.5) < 0.05 and nav.armed and nav.flying
+    assert nav.tasks[0].kind == "hold" and nav.status().landed_state.name == "IN_AIR"

@@ -192,7 +192,7 @@ def _step_takeoff(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint
     p, v, a = task.ref.at(t)
     e = nav._est_p
     if task.phase == "boost":
-        if nav._height() >= P.boost_height:
+        if nav._height() >= P.boost_height or t >= task.ref.t_end:    # (a takeoff lower than the boost height)
             task.phase = "climb"
             task.target = (e[0], e[1], task.target[2])
         else:    # horizontal position loop released: the setpoint follows the estimate

@@ -18,7 +18,7 @@ Every target is checked before it is flown (``check_position``, ``clamp_velocity
   BRAKE_ACCEL) and holds where it is.  A position target is a place to be, flown to the end (no timeout).
 
 Armed on the ground in GUIDED, a position target above the ground, or a velocity that climbs, takes off first
-(spin-up and boost as a takeoff, to the target's height or the lowest takeoff height) and then flies it, as
+(spin-up and boost as a takeoff, to the target's height, at least CLIMB_H up) and then flies it, as
 PX4 offboard does; a zero velocity or a target on the ground leaves it on the ground.  Targets streamed
 during a takeoff replace what follows the takeoff.
 """
@@ -35,6 +35,7 @@ from .base import ModeRules
 ACCEPTED, TEMP_REJECTED, DENIED = 0, 1, 2
 SEV_WARNING, SEV_NOTICE = 4, 5
 CLIMB_VZ = 0.05            # m/s: on the ground, a velocity target climbing faster than this takes off
+CLIMB_H = 1.0              # m above the resting height: the takeoff before a climbing velocity (or a low target)
 
 
 class GuidedMode(ModeRules):
@@ -118,10 +119,8 @@ def enter_guided_task(nav, task: Task) -> None:
 
 
 def lowest_takeoff(nav) -> float:
-    """The lowest takeoff height above home (m): the boost ends TKOFF_BOOST_H above the resting height, and
-    the climb goes NAV_MIN_CLEAR higher."""
-    P = nav.params
-    return -nav.ground_z + P.boost_height + P.min_clearance
+    """The lowest takeoff height above home (m): the lowest target height."""
+    return lowest_height(nav)
 
 
 def takeoff(nav, altitude_m: float) -> Result:
@@ -137,7 +136,7 @@ def takeoff(nav, altitude_m: float) -> Result:
         return Result(DENIED, f"Takeoff: not in mode {nav.mode.name} (use GUIDED)")
     if h < lowest_takeoff(nav):
         return Result(DENIED, f"Takeoff: {h:g} m below the lowest takeoff height {lowest_takeoff(nav):.2f} m "
-                              f"(TKOFF_BOOST_H + NAV_MIN_CLEAR above the resting height)")
+                              f"(NAV_MIN_CLEAR above the resting height)")
     if P.fence_enable and h > P.fence_alt_max:
         return Result(DENIED, f"Takeoff: {h:g} m above FENCE_ALT_MAX {P.fence_alt_max:g} m")
     if h > P.alt_max:
@@ -188,8 +187,8 @@ def _follow(nav) -> Task | None:
 
 
 def _take_off_for(nav, height: float) -> None:
-    """Armed on the ground: a takeoff to ``height`` (at least the lowest takeoff height) first."""
-    h = max(height, lowest_takeoff(nav))
+    """Armed on the ground: a takeoff to ``height`` (at least CLIMB_H above the resting height) first."""
+    h = max(height, -nav.ground_z + CLIMB_H)
     nav.tasks.clear()
     nav.tasks.append(Task("takeoff", (nav.ref_p[0], nav.ref_p[1], -h)))
     nav._say(f"GUIDED: taking off to {h:.1f} m for the target", SEV_NOTICE)
@@ -235,7 +234,7 @@ def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: flo
         if has_p:
             _take_off_for(nav, -tgt[2])
         elif vel[2] < -CLIMB_VZ:
-            _take_off_for(nav, lowest_takeoff(nav))
+            _take_off_for(nav, 0.0)
         elif any(vel):
             return Result(DENIED, "Position target: on the ground a velocity must climb (vz < 0) to take off")
         else:
