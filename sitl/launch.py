@@ -1,8 +1,18 @@
 """``mars-sitl [flags]``: start the sitl process and the autopilot process, wire them, run, stop both cleanly.
 
-    mars-sitl [--speedup X] [--controller C] [--vehicle V] [--feedback truth|ekf] [--check hover]
+    mars-sitl [--speedup X] [--controller C] [--vehicle V] [--feedback ekf|truth] [--check hover]
               [--home LAT,LON,ALT] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S] [--set NAME=VALUE]
-              [--seed N] [--instance N] [--out ADDRESS] [--log DIR] [--duration S]
+              [--seed N] [--instance N] [--out ADDRESS] [--log DIR] [--duration S] [--startup-timeout S]
+
+The vehicle flies its own navigation filter (``--feedback ekf``, the default, as PX4's and ArduPilot's SITL
+do); ``--feedback truth`` (the controllers fly the simulator's true state) is an analysis option, named as such
+in the start-up lines and in the autopilot's record (``feedback`` in ``DIR/autopilot.npz``'s ``extra``).
+
+Start-up: both processes start at once and each compiles (or loads from numba's cache) every kernel its flight
+can reach before the link (``autopilot.warmup``; one line on stderr each when the cache was cold, with how
+long it took); the simulator accepts, and the autopilot connects, only after their own warm-up, and each waits
+for the other at most ``--startup-timeout`` wall seconds (a cold compile on a loaded machine takes minutes;
+exceeding it is reported, exit 1).  The link timeout (``--link-timeout``) applies from the first tick on.
 
 Ports and ids of instance N (so several vehicles run at once): simulator link TCP 127.0.0.1:4560+N (PX4's
 ``simulator_tcp_port``), sysid 1+N, telemetry to ``--out`` (default udp:127.0.0.1:14550+10N, ArduPilot's
@@ -41,6 +51,10 @@ from .cliargs import ArgumentParser
 from .hil import BASE_PORT, add_flags, config_from_args
 
 GCS_BASE_PORT = 14550
+STARTUP_TIMEOUT_S = 300.0          # wall s each process waits for the other at start-up (their warm-ups)
+FEEDBACK_SUMMARY = {"ekf": "feedback ekf (the navigation filter flies)",
+                    "truth": "feedback truth (ANALYSIS OPTION: the controllers fly the simulator's true state, "
+                             "not the vehicle's estimator)"}
 GCS_PORT_STRIDE = 10
 STOP_GRACE_S = 5.0
 REPO = Path(__file__).resolve().parent.parent
@@ -182,18 +196,20 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
     plant_rec, ap_rec = d / "plant.npz", d / "autopilot.npz"
     sitl_cmd = ["-m", "sitl.hil", "--instance", str(inst), "--scenario", fs.name, "--vehicle", fs.vehicle,
                 "--seed", str(seed), "--speedup", "0", "--record", str(plant_rec), "--duration",
-                repr(float(fs.sc.duration))]
+                repr(float(fs.sc.duration)), "--accept-timeout", repr(STARTUP_TIMEOUT_S)]
     for s in sets:
         sitl_cmd += ["--set", s]
     if keep_dir is not None:
         sitl_cmd += ["--log", str(d)]
     ap_cmd = ["-m", "autopilot", "--instance", str(inst), "--controller", controller, "--vehicle", fs.vehicle,
-              "--feedback", feedback, "--trajectory", str(traj_file), "--record", str(ap_rec)]
+              "--feedback", feedback, "--trajectory", str(traj_file), "--record", str(ap_rec),
+              "--connect-timeout", repr(STARTUP_TIMEOUT_S)]
     if not fs.on_ground:
         ap_cmd.append("--airborne")
     for g in gain_sets:
         ap_cmd += ["--gain", g]
-    limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * fs.sc.duration
+    # the start-up (both warm-ups: minutes on a cold cache and a loaded machine), then the flight
+    limit = timeout_s if timeout_s is not None else STARTUP_TIMEOUT_S + 60.0 + 20.0 * fs.sc.duration
     sitl = ap = None
     logs = {"sitl": d / "sitl.err", "autopilot": d / "autopilot.err"}
     try:
@@ -201,11 +217,21 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
             sitl = spawn(sitl_cmd, stdout=subprocess.DEVNULL, stderr=fe_s)
             ap = spawn(ap_cmd, stdout=subprocess.DEVNULL, stderr=fe_a)
             deadline = time.monotonic() + limit
-            for p in (sitl, ap):
-                try:
-                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    raise LaunchError(f"lockstep run did not finish within {limit:.0f} s") from None
+            # both run to the end; one that fails (a bad start, a lost link) stops the other at once rather
+            # than leaving it in its start-up wait
+            while sitl.poll() is None or ap.poll() is None:
+                if any(p.poll() not in (None, 0) for p in (sitl, ap)):
+                    grace = time.monotonic() + STOP_GRACE_S      # its peer's own report of the lost link
+                    while (sitl.poll() is None or ap.poll() is None) and time.monotonic() < grace:
+                        time.sleep(0.05)
+                    break
+                if time.monotonic() > deadline:
+                    raise LaunchError(f"lockstep run did not finish within {limit:.0f} s")
+                time.sleep(0.05)
+        for v in logs.values():        # the processes' cold-start lines (numba and gain caches were empty)
+            for line in v.read_text(errors="replace").splitlines():
+                if ": cold start: " in line:
+                    print(line, file=sys.stderr, flush=True)
         codes = {"sitl": sitl.returncode, "autopilot": ap.returncode}
         if codes["sitl"] != 0 or codes["autopilot"] != 0 or not plant_rec.exists() or not ap_rec.exists():
             last = {k: (v.read_text(errors="replace").strip().splitlines() or ["(nothing)"])[-1]
@@ -237,7 +263,7 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
     ap_extra = json.loads(str(apr["extra"]))
     extra = {"link": {"sitl": summary["link"], "autopilot": ap_extra.get("link"),
                       "cpu_s": {"sitl": summary.get("cpu_s"), "autopilot": (ap_extra.get("link") or {}).get("cpu_s")}},
-             "instance": inst}
+             "instance": inst, "startup": {"sitl": summary.get("startup"), "autopilot": ap_extra.get("startup")}}
     for key in ("innovation_rejects", "camera_time_fault"):     # the estimator's figures, as the autopilot saw them
         if key in ap_extra:
             extra[key] = ap_extra[key]
@@ -253,7 +279,9 @@ def build_parser() -> ArgumentParser:
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_flags(ap)
     ap.add_argument("--controller", default="nonlinear", help="baseline | nonlinear")
-    ap.add_argument("--feedback", default="truth", help="truth | ekf (ekf: the navigation filter flies)")
+    ap.add_argument("--feedback", default="ekf", help="ekf | truth: ekf, the vehicle flies its navigation filter "
+                    "on the simulated sensors; truth, an analysis option: the controllers fly the simulator's "
+                    "true state")
     ap.add_argument("--check", default=None, help="hover: fly the built-in take-off/square/land check, exit 0 "
                     "once landed")
     ap.add_argument("--out", default=None, metavar="ADDRESS",
@@ -262,6 +290,9 @@ def build_parser() -> ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (None: "
                     "run until interrupted or the autopilot exits)")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of peer silence = link lost")
+    ap.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S,
+                    help="wall s each process waits for the other at start-up, after compiling its kernels "
+                         "(a cold numba cache on a loaded machine takes minutes)")
     return ap
 
 
@@ -282,8 +313,9 @@ def main(argv=None) -> int:
             raise P.ParamError(f"unknown check {args.check!r}: choose hover")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise P.ParamError(f"--duration must be > 0 s, got {args.duration}")
-        if not (math.isfinite(args.link_timeout) and args.link_timeout > 0):
-            raise P.ParamError(f"--link-timeout must be > 0 s, got {args.link_timeout}")
+        for name, val in (("--link-timeout", args.link_timeout), ("--startup-timeout", args.startup_timeout)):
+            if not (math.isfinite(val) and val > 0):
+                raise P.ParamError(f"{name} must be > 0 s, got {val}")
         out = args.out or f"udp:127.0.0.1:{GCS_BASE_PORT + GCS_PORT_STRIDE * args.instance}"
         if not out.startswith(("udp:", "udpout:", "udpin:")):
             raise P.ParamError(f"--out must be udp:HOST:PORT, got {out!r}")
@@ -301,7 +333,7 @@ def main(argv=None) -> int:
         return 2
     sitl_cmd = ["-m", "sitl.hil", "--instance", str(args.instance), "--vehicle", args.vehicle, "--seed",
                 str(args.seed), "--speedup", repr(args.speedup), "--home", args.home,
-                "--link-timeout", repr(args.link_timeout)]
+                "--link-timeout", repr(args.link_timeout), "--accept-timeout", repr(args.startup_timeout)]
     for s in args.set:
         sitl_cmd += ["--set", s]
     if args.wind:
@@ -314,7 +346,7 @@ def main(argv=None) -> int:
         sitl_cmd += ["--duration", repr(args.duration)]
     ap_cmd = ["-m", "autopilot", "--instance", str(args.instance), "--controller", args.controller, "--vehicle",
               args.vehicle, "--feedback", args.feedback, "--home", args.home,
-              "--link-timeout", repr(args.link_timeout)]
+              "--link-timeout", repr(args.link_timeout), "--connect-timeout", repr(args.startup_timeout)]
     if args.check:
         ap_cmd += ["--check", args.check]
     if args.log:
@@ -335,7 +367,8 @@ def main(argv=None) -> int:
         ap_proc = spawn(ap_cmd)
         procs.append(ap_proc)
         print(f"mars-sitl: instance {cfg.instance}: simulator tcp:127.0.0.1:{BASE_PORT + cfg.instance}, "
-              f"sysid {1 + cfg.instance}, speedup {cfg.speedup:g}", file=sys.stderr, flush=True)
+              f"sysid {1 + cfg.instance}, speedup {cfg.speedup:g}, {args.controller} controller, "
+              f"{FEEDBACK_SUMMARY[args.feedback]}", file=sys.stderr, flush=True)
         if ok:
             print(f"mars-sitl: ground stations: the vehicle sends telemetry to {out} (listen there, e.g. "
                   f"QGroundControl's default, or mavproxy.py --master=udpin:{host_port}) and answers whoever "
