@@ -47,6 +47,10 @@ CHECKS = ("hover",)
 CHECK_MAX_ERR_M = 5.0
 CHECK_MAX_TILT = math.radians(45.0)
 CHECK_LAND_GRACE_S = 20.0
+FEEDBACK_NAMES = {"ekf": "ekf feedback (the navigation filter flies)",
+                  "truth": "truth feedback (analysis option: the controllers fly the simulator's true state, "
+                           "not the estimator)"}
+STARTUP_TIMEOUT_S = 300.0                # the start-up wait (both processes): a cold compile on a loaded machine
 
 
 class AutopilotError(RuntimeError):
@@ -190,6 +194,18 @@ class Recorder:
                  est=a[:, 6:16], landed=np.array(bool(core.landed)), extra=np.array(json.dumps(extra)))
 
 
+def gains_cached(controller: str, vehicle: str) -> bool:
+    """Whether the tuned gains are in the gain cache (``control.tuning_defaults``; else the start-up tunes)."""
+    from .control import tuning_defaults as td
+
+    d = td.cache_dir()
+    try:
+        return d is not None and (d / f"gains-{controller}-{vehicle}-{td.cache_key(controller, vehicle)}.pickle"
+                                  ).is_file()
+    except OSError:
+        return False
+
+
 def run(args) -> int:
     from .control.base import make_controller
     from .control.gains import override_gains
@@ -197,9 +213,13 @@ def run(args) -> int:
     from .geodesy import Home
     from .guidance.trajectory import Trajectory
     from .hover_model import HoverModel
+    from .warmup import Context, finish, report, warm_up
 
+    t_start = time.perf_counter()
     model = HoverModel.load(args.vehicle)
+    cached = gains_cached(args.controller, args.vehicle)
     gains = override_gains(default_gains(args.controller, args.vehicle), args.gain)
+    tuned = None if cached else f"tuned the {args.controller} gains in {time.perf_counter() - t_start:.1f} s"
     store = None
     if args.gcs:
         store = make_store(args, gains)
@@ -226,11 +246,19 @@ def run(args) -> int:
     truth_fb = args.feedback == "truth"
     wall0 = time.perf_counter()
     t_us = 0
+    warm = None
     try:
+        # start-up: every kernel this flight can reach compiled (or loaded from numba's cache) before the
+        # link, whose timeouts a compile inside the flight would exceed; then connect (--connect-timeout:
+        # the start-up wait, which also covers the simulator's own warm-up)
+        warm = warm_up("autopilot", Context(vehicle=args.vehicle, controller=args.controller,
+                                            feedback=args.feedback, gains=gains, ekf_params=ekf_params))
+        report(warm, "autopilot", total_s=time.perf_counter() - t_start, tuned=tuned)
         link.connect()
+        wall0 = time.perf_counter()          # the flight's wall time, from the connection
         print(f"autopilot: instance {args.instance} (sysid {1 + args.instance}) on tcp:127.0.0.1:"
-              f"{BASE_PORT + args.instance}, {args.controller} controller, {args.feedback} feedback", file=sys.stderr,
-              flush=True)
+              f"{BASE_PORT + args.instance}, {args.controller} controller, {FEEDBACK_NAMES[args.feedback]}",
+              file=sys.stderr, flush=True)
         first = True
         while True:
             tick = link.recv_tick()
@@ -280,7 +308,11 @@ def run(args) -> int:
             gcs.close()
     wall = time.perf_counter() - wall0
     sim = t_us * 1e-6
-    extra = {"link": link.stats, "wall_time_s": wall, "landed": bool(core.landed), "reason": why}
+    extra = {"link": link.stats, "wall_time_s": wall, "landed": bool(core.landed), "reason": why,
+             "feedback": args.feedback, "controller": args.controller}
+    if warm is not None:
+        extra["startup"] = {"warm_up_s": warm.seconds, "compiled": warm.compiled, "loaded": warm.loaded,
+                            "gains_tuned": tuned is not None}
     if core.estimator is not None:
         try:
             extra["innovation_rejects"] = {k: int(v) for k, v in
@@ -289,6 +321,7 @@ def run(args) -> int:
             extra["innovation_rejects_error"] = str(exc)
     if rec is not None:
         rec.save(args.record, core, extra)
+    finish(warm, "autopilot")       # a warning line if anything compiled inside the flight
     print(f"autopilot: {why} (t = {sim:.3f} s, {link.n_ticks} ticks, {wall:.2f} s wall); link "
           f"{json.dumps(link.stats)}", file=sys.stderr, flush=True)
     if status not in (0, 130):
@@ -353,7 +386,9 @@ def main(argv=None) -> int:
     ap.add_argument("--params", default=None, metavar="FILE", help="with --gcs: the vehicle's parameter file "
                     "(NAME,VALUE lines), loaded at start and written on every accepted PARAM_SET / PREFLIGHT_STORAGE")
     ap.add_argument("--record", default=None, metavar="FILE.npz", help="the core's record to this file")
-    ap.add_argument("--connect-timeout", type=float, default=20.0, help="wall s to reach the simulator")
+    ap.add_argument("--connect-timeout", type=float, default=STARTUP_TIMEOUT_S,
+                    help="start-up wait: wall s to reach the simulator (and for its first tick) once this process "
+                         "has warmed up; covers the simulator's own warm-up, a cold compile on a loaded machine")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of simulator silence = link lost")
     args = ap.parse_args(argv)
     try:
