@@ -257,3 +257,18 @@ def test_flight_a_takeoff_lower_than_the_boost_height_completes():
     assert sc.results[-1][1].code == 0
     assert abs(-log.state[-1, 2] - 0.5) < 0.05 and nav.armed and nav.flying
     assert nav.tasks[0].kind == "hold" and nav.status().landed_state.name == "IN_AIR"
+
+
+def test_the_limits_are_served_on_the_parameter_table(tmp_path):
+    from test_gcs_autopilot_wiring import _vehicle
+    store, core, gcs, nav = _vehicle(tmp_path, feedback="truth")
+    try:
+        for name, units, value in [("NAV_VEL_MAX_XY", "m/s", 5.0), ("NAV_VEL_MAX_UP", "m/s", 2.0),
+                                   ("NAV_VEL_MAX_DN", "m/s", 1.0), ("NAV_ALT_MAX", "m", 30.0),
+                                   ("NAV_MIN_CLEAR", "m", 0.2), ("GUID_TIMEOUT", "s", 3.0)]:
+            spec = store.spec(name)
+            assert store.get(name) == value and spec.units == units and spec.description, name
+        assert store.set("NAV_ALT_MAX", 10.0).ok and nav.params.alt_max == 10.0           # live
+        assert not store.set("NAV_ALT_MAX", 41.0).ok                                      # beyond the rangefinder
+    finally:
+        gcs.close()
