@@ -3,9 +3,7 @@ metrics in the thesis's terms (and the estimate's, with ``feedback="ekf"``), plo
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,18 +16,14 @@ from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
 
 from .. import params as P
-from ..analysis.trim import trim_hover
-from ..plant import Plant, quat_to_dcm_batch, quat_to_euler, tilt_angle
+from ..plant import quat_to_dcm_batch, quat_to_euler, tilt_angle
 from ..runner import InProcessRunner
-from ..sensors import SensorParams, SensorSuite, split_overrides
-from . import AXES, NAMES, Scenario, build
+from ..sensors import SensorSuite
+from . import AXES, Scenario
+from .setup import FlightSetup, ScenarioError, scenario_setup  # noqa: F401 (re-exported: the scenario API)
 
 SETTLE_BAND = 0.02  # 2 % of the move
 SHELLS = ("inprocess", "lockstep")
-
-
-class ScenarioError(ValueError):
-    pass
 
 
 def _axis_series(log, axis: str) -> tuple[np.ndarray, np.ndarray]:
@@ -100,51 +94,6 @@ def metrics(log, sc: Scenario, env: P.EnvironmentParams) -> dict:
         "cross_coupling_m": cross_coupling(log, sc),
         "max_tilt_deg": float(np.degrees(np.max(tilt_angle(log.state[:, 3:7])))),
     }
-
-
-@dataclass
-class FlightSetup:
-    """Everything the plant side needs to fly a scenario (both shells build it with ``scenario_setup``)."""
-
-    name: str
-    vehicle: str
-    v: P.VehicleParams
-    e: P.EnvironmentParams
-    sensor_params: SensorParams
-    sc: Scenario
-    x0: np.ndarray
-    u0: np.ndarray | None      # command held during the first period (trim for a hover start, else idle)
-    on_ground: bool
-    rest: float                # NED z of the CoM resting on the ground
-    values: dict               # the parameter overrides applied (scenario defaults + --set)
-
-
-def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None = None,
-                   duration: float | None = None) -> FlightSetup:
-    """The scenario's plant setup; ``duration`` (s) cuts the flight short (None: the scenario's own)."""
-    if name not in NAMES:
-        raise ScenarioError(f"unknown scenario {name!r}: choose one of {', '.join(NAMES)}")
-    v0, e0 = P.preset(vehicle)
-    values = dict(build(name, 0.0).env_defaults)  # the scenario's environment, unless --set says otherwise
-    values.update(P.parse_sets(sets))
-    plant_values, sensor_values = split_overrides(values)
-    v, e = P.with_overrides(v0, e0, plant_values)
-    sp = SensorParams().with_overrides(sensor_values)
-    plant = Plant(v, e)
-    rest = plant.resting_state()[2]
-    sc = build(name, rest)  # references start from (and land at) the resting height of the plant flown
-    if duration is not None:
-        if not (math.isfinite(duration) and duration > 0):
-            raise ScenarioError(f"duration must be > 0 s, got {duration!r}")
-        sc = dataclasses.replace(sc, duration=float(duration))
-    if sc.start == "hover":
-        tr = trim_hover(v, e)
-        x0 = plant.hover_state(sc.start_altitude, tr)
-        u0 = np.asarray(tr.u, dtype=float)
-    else:
-        x0 = plant.resting_state()
-        u0 = None   # idle
-    return FlightSetup(name, vehicle, v, e, sp, sc, x0, u0, sc.start == "ground", float(rest), values)
 
 
 class TimeFaultLanding:
