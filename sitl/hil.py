@@ -49,6 +49,7 @@ from autopilot import mavlink_hil as M
 from autopilot.core import CONTROL_PERIOD_US
 from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample
+from autopilot.warmup import finish, report
 
 from . import params as P
 from .analysis.trim import TrimError
@@ -61,6 +62,7 @@ MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (
 SIM_SYSID, SIM_COMPID = 1, 200          # as Gazebo's plugin
 TRUTH_LOG_EVERY = 10                    # the record keeps the truth (ODOMETRY) every 10th tick: 50 Hz
 HSQ_DEFAULT_US = 20_000                 # HIL_STATE_QUATERNION at SET_MESSAGE_INTERVAL's "default rate": 50 Hz
+STARTUP_TIMEOUT_S = 300.0               # the start-up wait: a cold compile of the autopilot on a loaded machine
 STEP_WAIT_S = 0.01                      # PX4 peer: wall s a tick waits for its answer, then holds (Gazebo's 10 ms)
 
 
@@ -89,7 +91,7 @@ class SimLink:
 
     LINGER_S = 1.0       # wall s the simulator waits, at the end of a run, for the autopilot to close its side
 
-    def __init__(self, port: int, accept_timeout_s: float = 30.0, link_timeout_s: float = 5.0,
+    def __init__(self, port: int, accept_timeout_s: float = STARTUP_TIMEOUT_S, link_timeout_s: float = 5.0,
                  home=JEZERO_HOME, radius_m: float = MARS_RADIUS_M, step_wait_s: float = STEP_WAIT_S):
         self.port = port
         self.accept_timeout_s, self.link_timeout_s = accept_timeout_s, link_timeout_s
@@ -110,7 +112,6 @@ class SimLink:
             self.srv.close()
             raise SitlError(f"cannot listen on tcp:127.0.0.1:{port} ({exc.strerror}): another simulator "
                             "instance? choose another --instance") from None
-        self.srv.listen(1)
         self.sock: socket.socket | None = None
         self._frames: list = []
         self._setpoint = None
@@ -136,13 +137,15 @@ class SimLink:
     def accept(self) -> None:
         """Accept the autopilot, then wait (bounded) for its first HEARTBEAT before any sensor data, as jMAVSim
         does (PX4 sends one at once for this reason): the requests sent before it (ground truth) apply from
-        tick 0."""
+        tick 0.  Listens only now: the port is held from the constructor, but an autopilot's connection is
+        refused (and retried) until this process has warmed up."""
+        self.srv.listen(1)
         self.srv.settimeout(self.accept_timeout_s)
         try:
             s, _ = self.srv.accept()
         except TimeoutError:
             raise SitlError(f"no autopilot connected to tcp:127.0.0.1:{self.port} within "
-                            f"{self.accept_timeout_s:g} s") from None
+                            f"{self.accept_timeout_s:g} s (the start-up wait, --accept-timeout)") from None
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         # the first answer may take the autopilot's start-up (loading its compiled kernels, a loaded machine):
         # it gets the accept timeout; every later one the link timeout
@@ -414,7 +417,7 @@ class SitlConfig:
     home: tuple = JEZERO_HOME
     log_dir: str | None = None
     record: str | None = None
-    accept_timeout_s: float = 30.0
+    accept_timeout_s: float = STARTUP_TIMEOUT_S
     link_timeout_s: float = 5.0
     step_wait_s: float = STEP_WAIT_S   # a PX4 peer's tick waits this long (wall s) for its answer, then holds
 
@@ -501,16 +504,15 @@ class TlogFile:
         self.f.close()
 
 
-def warm_up(cfg: SitlConfig) -> None:
-    """Load the plant side's compiled kernels (numba's on-disk cache, ~0.5 s of CPU at their first calls) while
-    the autopilot starts: one tick of a throwaway plant side built from the same configuration (its own wind and
-    sensor streams: the flight's are untouched, bit for bit)."""
-    side, x0, _duration, _keep = build_plant_side(cfg)
-    side.start(x0, 1.0, keep=True)
-    side.observe()
-    side.advance()
-    side.command((0.0,) * 16, False)
-    side.record(None, tick=0)
+def warm_up(cfg: SitlConfig):
+    """Compile (or load from numba's cache) every plant-side kernel the flight reaches, before accepting the
+    autopilot (which warms up its own in parallel): the drills of ``sitl.warmup`` on a throwaway plant side
+    built from the same configuration (its own wind and sensor streams: the flight's are untouched, bit for
+    bit).  -> ``autopilot.warmup.WarmUpReport``."""
+    from autopilot.warmup import Context
+    from autopilot.warmup import warm_up as run_drills
+
+    return run_drills("sitl", Context(vehicle=cfg.vehicle, sitl_cfg=cfg))
 
 
 def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
@@ -522,10 +524,13 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     recorded = -1                            # the last tick whose command arrived
+    warm = None
     try:
         print(f"sitl: instance {cfg.instance}: waiting for the autopilot on tcp:127.0.0.1:{port}", file=out,
               flush=True)
-        warm_up(cfg)        # while the autopilot starts (it connects when its imports are done)
+        t0 = time.perf_counter()
+        warm = warm_up(cfg)      # while the autopilot warms up its own; it connects once both are done
+        report(warm, "sitl", out, total_s=time.perf_counter() - t0)
         link.accept()
         if cfg.log_dir:
             d = Path(cfg.log_dir)
@@ -591,6 +596,9 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     sim = max(side.k, 0) * CONTROL_PERIOD_US * 1e-6
     summary = {"sim_time_s": sim, "wall_time_s": wall, "cpu_s": cpu, "rtf": sim / wall if wall > 0 else None,
                "ticks": side.k + 1, "link": link.stats, "stable": side.stable, "reason": side.reason or None}
+    if warm is not None:
+        summary["startup"] = {"warm_up_s": warm.seconds, "compiled": warm.compiled, "loaded": warm.loaded}
+    finish(warm, "sitl", out)      # a warning line if anything compiled inside the flight
     if cfg.record and side.k >= 0:
         log = side.finish()
         np.savez(cfg.record, t=log.t, state=log.state, ref=log.ref, u=log.u, wind=log.wind,
@@ -658,7 +666,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="simulated s (default: until stopped)")
     ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/flight.tlog (default: none)")
     ap.add_argument("--record", default=None, metavar="FILE.npz", help="save the plant-side flight log")
-    ap.add_argument("--accept-timeout", type=float, default=30.0, help="wall s to wait for the autopilot")
+    ap.add_argument("--accept-timeout", type=float, default=STARTUP_TIMEOUT_S,
+                    help="start-up wait: wall s to wait for the autopilot once this process has warmed up (covers "
+                         "the autopilot's own warm-up, a cold compile on a loaded machine)")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of autopilot silence = link lost")
     ap.add_argument("--step-wait", type=float, default=STEP_WAIT_S,
                     help="PX4 peer only: wall s a tick waits for its answer before the last command holds")
