@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from ekf_flights import fly
 
+from autopilot.estimation.consistency import attitude_split
 from sitl.scenarios import FLIGHT6_FAULT_AT_S, NAMES, build
 
 T_END = 45.0
@@ -48,9 +49,19 @@ def test_trusting_the_stamps_oscillates(flights):
     assert not tc.enabled and not tc.fault and tc.failures == 0          # nothing noticed it
     assert f.landing_from_s is None
     assert after > 3.0 * before, (after, before)
-    assert exc > 14.0, exc
-    # the estimate is corrupted: attitude error several times the nominal flight's (<= 0.5 deg rms)
-    assert f.figures["est_att_rms_deg"] > 1.0, f.figures["est_att_rms_deg"]
+    # tilt excursion beyond the manoeuvre's: measured 11.8 deg against 9.0 before the fault (the filter made
+    # consistent in issue 13 -- gyro-bias prior from the alignment -- lets the phantom corrections move the
+    # biases less: it was > 14 deg before)
+    assert exc > 1.2 * float(tilt[f.window(10.0, F)].max()), exc
+    # the estimate is corrupted against its own pre-fault figures (issue 13: judged on velocity and tilt, the
+    # observable parts; heading is unaided either way).  Measured: velocity error rms 0.054 m/s after the
+    # fault against 0.011 before, tilt error max 0.30 deg against 0.14 (with the filter made consistent in
+    # issue 13 the whole-flight attitude rms is 0.46 deg, no longer > 1 deg)
+    te = np.degrees(attitude_split(f.log.state[:, 3:7], f.log.est[:, 6:10])[0])
+    ve = f.est_vel_err()
+    w0, w1 = f.window(10.0, F), f.window(F + 2.0, T_END)
+    assert np.sqrt(np.mean(ve[w1] ** 2)) > 3.0 * np.sqrt(np.mean(ve[w0] ** 2))
+    assert te[w1].max() > 1.5 * te[w0].max()
 
 
 def test_time_checks_catch_the_fault_and_land_without_oscillating(flights):
