@@ -1,8 +1,10 @@
 """End-to-end test helpers: ``mars-sitl`` as a subprocess that is always stopped, a small pymavlink ground
 station (the tests' own, not ``gcs_tools``), and the flight record's ground truth.
 
-Instances and ports: the e2e tests use instances 40-59 (simulator tcp:4560+N, sysid 1+N) and the GCS port
-``15000 + 10 N``, one instance per test, so no two tests ever share a port.
+Instances and ports: each e2e run leases a free instance N (``proc_helpers.lease_instance``: simulator
+tcp:4560+N, sysid 1+N, the GCS port ``14550 + 10 N`` -- mars-sitl's own default -- and the next two ports, all
+checked free, and no other test run on the machine holds it), so no two tests, nor two concurrent test runs,
+share a port; processes are stopped by the pids the test started and the process group it created.
 
 Clocks: the vehicle's ``time_boot_ms`` and the flight record's ODOMETRY ``time_usec`` are both simulation
 time from the start of the run; the link-loss judgement is the endpoint's and runs on wall time, so the
@@ -24,9 +26,11 @@ from pathlib import Path
 import numpy as np
 
 os.environ["MAVLINK20"] = "1"          # before pymavlink is imported: MAVLink 2 extension fields on send
+from proc_helpers import gcs_port, lease_instance, reap_group, stop_process  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from gcs_tools import geo  # noqa: E402
+from sitl.launch import release_instance  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -40,64 +44,43 @@ TAKEOFF_M = 3.0
 TOL_M = 0.5                                # issue 8: waypoints and landing within 0.5 m horizontally
 
 
-def gcs_port(instance: int) -> int:
-    return 15000 + 10 * instance
-
-
 # ====================================================================== the simulator process
-def our_processes(instance: int) -> list[int]:
-    """Live sitl.hil / autopilot processes of this instance (from /proc), by pid."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if state == "Z" or b"--instance" not in cmd:
-            continue
-        if not any(c in (b"sitl.hil", b"autopilot", b"sitl.launch") for c in cmd):
-            continue
-        i = cmd.index(b"--instance")
-        if i + 1 < len(cmd) and cmd[i + 1] == str(instance).encode():
-            out.append(int(d.name))
-    return out
-
-
 class Sitl:
-    """``python -m sitl.launch --speedup S --instance N --out udp:127.0.0.1:PORT [--log DIR] ...`` in its own
-    session.  Use as a context manager: the exit stops it (SIGINT, then SIGTERM, then SIGKILL, each bounded)
-    and fails if any process of the instance is left (after killing it)."""
+    """``python -m sitl.launch --speedup S --instance N --out udp:127.0.0.1:PORT [--log DIR] ...`` in a session
+    of its own, on an instance leased to this test (``proc_helpers.lease_instance``: its simulator port and
+    ``port``..``port + 2`` free, no other test run holds it).  Use as a context manager: the exit stops the
+    launcher by its pid (SIGINT, then SIGTERM, then SIGKILL, each bounded), then anything left of the process
+    group it leads, and fails if anything was left."""
 
-    def __init__(self, instance: int, workdir: Path, speedup: float = 0.0, log: bool = True,
+    def __init__(self, workdir: Path, speedup: float = 0.0, log: bool = True,
                  feedback: str = "truth", extra: Iterable[str] = ()):
-        assert 40 <= instance <= 59, "e2e tests use instances 40-59"
-        self.instance = instance
-        self.port = gcs_port(instance)
-        self.sysid = 1 + instance
+        self.instance: int | None = None
+        self.port = self.sysid = 0
+        self.speedup = speedup
+        self.feedback = feedback
+        self.extra = list(extra)
         self.workdir = Path(workdir)
         self.log_dir = self.workdir / "sitl-log" if log else None
-        self.err_path = self.workdir / f"mars-sitl-{instance}.err"
-        self.args = ["--speedup", repr(float(speedup)), "--instance", str(instance), "--out",
-                     f"udp:127.0.0.1:{self.port}", "--feedback", feedback, *extra]
-        if self.log_dir is not None:
-            self.args += ["--log", str(self.log_dir)]
+        self.err_path: Path | None = None
         self.proc: subprocess.Popen | None = None
         self.orphans: list[int] = []
 
     # ---- lifecycle
     def start(self, ready_timeout: float = 120.0) -> Sitl:
-        left = our_processes(self.instance)
-        assert not left, f"instance {self.instance} already has processes {left}: pick another"
+        self.instance = inst = lease_instance()
+        self.port, self.sysid = gcs_port(inst), 1 + inst
+        self.err_path = self.workdir / f"mars-sitl-{inst}.err"
+        self.args = ["--speedup", repr(float(self.speedup)), "--instance", str(inst), "--out",
+                     f"udp:127.0.0.1:{self.port}", "--feedback", self.feedback, *self.extra]
+        if self.log_dir is not None:
+            self.args += ["--log", str(self.log_dir)]
         self.workdir.mkdir(parents=True, exist_ok=True)
         self._err = open(self.err_path, "wb")
         self.proc = subprocess.Popen([sys.executable, "-m", "sitl.launch", *self.args], cwd=REPO, env=ENV,
                                      stdin=subprocess.DEVNULL, stdout=self._err, stderr=self._err,
                                      start_new_session=True)
         end = time.monotonic() + ready_timeout
-        ready = f"autopilot: instance {self.instance}"
+        ready = f"autopilot: instance {inst}"
         while ready not in self.stderr():
             if self.proc.poll() is not None:
                 raise RuntimeError(f"mars-sitl exited with {self.proc.returncode}: {self.tail()}")
@@ -108,7 +91,7 @@ class Sitl:
 
     def stderr(self) -> str:
         try:
-            return self.err_path.read_text(errors="replace")
+            return self.err_path.read_text(errors="replace") if self.err_path else ""
         except OSError:
             return ""
 
@@ -116,42 +99,22 @@ class Sitl:
         return " | ".join(self.stderr().strip().splitlines()[-n:])
 
     def stop(self, grace_s: float = 20.0) -> list[int]:
-        """Stop the launcher and its children; returns the pids that had to be killed afterwards (orphans)."""
+        """Stop the launcher (it stops its children) and release the instance; returns the pids of its
+        process group that were still alive afterwards (orphans, killed)."""
         p = self.proc
         if p is None:
+            if self.instance is not None:
+                release_instance(self.instance)
             return []
-        for sig, wait in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            if p.poll() is not None:
-                break
-            try:
-                p.send_signal(sig)
-            except OSError:
-                pass
-            try:
-                p.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                continue
-        if p.poll() is None:            # not even SIGKILL: take its whole session down
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except OSError:
-                pass
-            p.wait(timeout=5)
-        # the launcher stops its children before exiting; anything left is an orphan
-        deadline = time.monotonic() + 2.0
-        orphans = our_processes(self.instance)
-        while orphans and time.monotonic() < deadline:
-            time.sleep(0.1)
-            orphans = our_processes(self.instance)
-        for pid in orphans:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-        self._err.close()
-        self.proc = None
-        self.orphans = orphans
-        return orphans
+        try:
+            stop_process(p, ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)))
+            # the launcher stops its children before exiting; anything left of its group is an orphan
+            self.orphans = reap_group(p.pid)
+        finally:
+            self._err.close()
+            self.proc = None
+            release_instance(self.instance)
+        return self.orphans
 
     def __enter__(self) -> Sitl:
         try:

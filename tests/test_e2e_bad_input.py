@@ -38,8 +38,10 @@ from e2e_helpers import (
     mav,
     square_mission,
 )
+from proc_helpers import gcs_port, lease_instance, run_in_group
 
 from gcs_tools import geo
+from sitl.launch import release_instance
 
 pytestmark = pytest.mark.timeout(300)
 AUTO = 3
@@ -65,8 +67,14 @@ def mars_gcs(g: Gcs, runs: list[list[str]], timeout: float = 90.0) -> list[subpr
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "gcs_tools.cli"]
     procs = [subprocess.Popen([*base, *a], cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for a in runs]
-    g.wait(lambda: all(p.poll() is not None for p in procs), timeout, "the mars-gcs runs to exit")
-    return [subprocess.CompletedProcess(p.args, p.returncode, *p.communicate()) for p in procs]
+    try:
+        g.wait(lambda: all(p.poll() is not None for p in procs), timeout, "the mars-gcs runs to exit")
+        return [subprocess.CompletedProcess(p.args, p.returncode, *p.communicate(timeout=10)) for p in procs]
+    finally:
+        for p in procs:                      # by pid: only what this test started
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
 
 
 def one_line_error(p: subprocess.CompletedProcess) -> str:
@@ -79,7 +87,7 @@ def one_line_error(p: subprocess.CompletedProcess) -> str:
 @pytest.mark.slow        # a whole mission; CI: each bad input at endpoint/CLI level (test_gcs_endpoint_*)
 def test_bad_input_while_flying_keeps_the_mission(tmp_path):
     garbage = b"\xfd\x09\x00\x00\x07garbage that claims to be a frame"
-    with Sitl(47, tmp_path) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("GCS_TIMEOUT", 2.5) == pytest.approx(2.5)
         home = g.home()
@@ -152,14 +160,14 @@ def _unknown_message() -> bytes:
     return hdr + payload + b"\x12\x34"
 
 
-def _sitl_cmd(log_dir) -> list[str]:
-    return [sys.executable, "-m", "sitl.launch", "--speedup", "0", "--instance", "46", "--out",
-            "udp:127.0.0.1:15460", "--log", str(log_dir), "--duration", "5"]
+def _sitl_cmd(log_dir, inst: int) -> list[str]:
+    return [sys.executable, "-m", "sitl.launch", "--speedup", "0", "--instance", str(inst), "--out",
+            f"udp:127.0.0.1:{gcs_port(inst)}", "--log", str(log_dir), "--duration", "5"]
 
 
 @pytest.mark.slow        # three SITL starts; CI: tests/test_gcs_autopilot_wiring.py in process
 def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
-    with Sitl(46, tmp_path) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("WPNAV_SPEED", 1.5) == pytest.approx(1.5)
         assert g.param_set("FENCE_ALT_MAX", 5000.0) == pytest.approx(25.0)        # out of range: refused
@@ -172,7 +180,7 @@ def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
     saved = (log_dir / "params.parm").read_text()
     assert "WPNAV_SPEED,1.5\n" in saved and "GCS_TIMEOUT,7\n" in saved and "FENCE_ALT_MAX,25\n" in saved
 
-    with Sitl(46, tmp_path) as sitl, Gcs(sitl.port) as g:       # the same --log directory: the same file
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:       # the same --log directory: the same file
         g.connect(60)
         assert "(" in sitl.stderr() and "values loaded" in sitl.stderr()
         got = {}
@@ -184,8 +192,12 @@ def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
         assert got == pytest.approx({"WPNAV_SPEED": 1.5, "GCS_TIMEOUT": 7.0, "FENCE_ALT_MAX": 25.0})
 
     (log_dir / "params.parm").write_text("WPNAV_SPEED,1.5\nWPNAV_SPEED oops\n")
-    p = subprocess.run(_sitl_cmd(log_dir), cwd=REPO, env=ENV, capture_output=True, text=True,
-                       timeout=120)
+    inst = lease_instance()
+    try:
+        p, left = run_in_group(_sitl_cmd(log_dir, inst), 120, cwd=REPO, env=ENV)
+    finally:
+        release_instance(inst)
+    assert not left, f"processes left running after the refused start: {left}"
     errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error: ")]
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr and errors, p.stderr

@@ -64,7 +64,7 @@ def max_gap(xs: list[float]) -> float:
 
 def test_guided_link_loss_at_speedup_0_returns_and_lands(tmp_path):
     timeout_s = 2.5
-    with Sitl(43, tmp_path) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("GCS_TIMEOUT", timeout_s) == pytest.approx(timeout_s)
         assert g.param_set("FS_GCS_ENABLE", 3) == 3
@@ -101,7 +101,7 @@ def test_guided_link_loss_at_speedup_0_returns_and_lands(tmp_path):
 def test_auto_carries_on_when_the_link_is_lost_at_speedup_0(tmp_path):
     timeout_s = 2.5
     points = [(3.0, 0.0, 3.0), (3.0, 3.0, 3.0), (0.0, 0.0, 3.0)]
-    with Sitl(44, tmp_path) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("GCS_TIMEOUT", timeout_s) == pytest.approx(timeout_s)
         home = g.home()
@@ -129,7 +129,7 @@ def test_auto_carries_on_when_the_link_is_lost_at_speedup_0(tmp_path):
 @pytest.mark.slow        # ~25 s of real time flown; CI: the endpoint's fake-clock tests at both speedups
 def test_guided_link_loss_at_speedup_1_lands(tmp_path):
     timeout_s = 2.5
-    with Sitl(45, tmp_path, speedup=1.0) as sitl, Gcs(sitl.port) as g:
+    with Sitl(tmp_path, speedup=1.0) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("GCS_TIMEOUT", timeout_s) == pytest.approx(timeout_s)
         assert g.param_set("FS_GCS_ENABLE", 1) == 1          # land where it is

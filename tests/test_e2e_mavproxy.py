@@ -37,10 +37,9 @@ def test_mavproxy_on_stdin_flies_the_mission(tmp_path):
     exe = mavproxy_exe()
     if exe is None:
         pytest.fail("mavproxy.py is not installed (a test dependency: pip install -e '.[test]')")
-    inst = 41
     wall0 = time.monotonic()
     output: list[str] = []
-    with Sitl(inst, tmp_path) as sitl, Gcs(sitl.port + 1) as obs:
+    with Sitl(tmp_path) as sitl, Gcs(sitl.port + 1) as obs:
         obs.heartbeats = False                      # a passive listener: MAVProxy is the only GCS
         proc = subprocess.Popen(
             [sys.executable, exe, f"--master=udpin:127.0.0.1:{sitl.port}", f"--out=udp:127.0.0.1:{sitl.port + 1}",

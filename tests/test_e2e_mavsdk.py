@@ -75,9 +75,8 @@ def test_mavsdk_flies_the_mission(tmp_path):
     from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
     from mavsdk.plugins.telemetry import Telemetry
 
-    inst = 42
     wall0 = time.monotonic()
-    with Sitl(inst, tmp_path) as sitl:
+    with Sitl(tmp_path) as sitl:
         drone = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
         try:
             assert drone.add_any_connection(f"udpin://127.0.0.1:{sitl.port}") == mavsdk.ConnectionResult.SUCCESS

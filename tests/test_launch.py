@@ -1,67 +1,40 @@
 """``mars-sitl``: the built-in hover check end to end (exit 0 once landed, a tlog mavlogdump reads), bad flags
-(one line, exit 2), SIGTERM stops both processes and frees the ports.  Each process test takes a free
-instance (``sitl.launch.free_instance``)."""
+(one line, exit 2), SIGTERM stops both processes and frees the ports.  Each process test leases a free
+instance (``proc_helpers.lease_instance``) and runs ``mars-sitl`` in a session of its own: "both processes
+stopped" is judged on that process group (what the test created), never on other processes' command lines."""
 
 from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from proc_helpers import group_pids, lease_instance, reap_group, run_in_group, stop_process
 
-from sitl.launch import free_instance
+from sitl.launch import port_free, release_instance
 
 REPO = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
 
 
-def _mars_sitl(args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "sitl.cli", *args], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+@pytest.fixture
+def instance():
+    n = lease_instance()
+    yield n
+    release_instance(n)
 
 
-def _port_free(port):
-    s = socket.socket()
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def _our_children(instance):
-    """Live processes of ours (sitl.hil / autopilot) for this instance, from /proc."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if (b"sitl.hil" in cmd or b"autopilot" in cmd) and b"--instance" in cmd:
-            i = cmd.index(b"--instance")
-            if i + 1 < len(cmd) and cmd[i + 1] == str(instance).encode():
-                out.append(int(d.name))
-    return out
-
-
-def test_check_hover_lands_and_writes_a_tlog(tmp_path):
-    inst = free_instance()
-    p = _mars_sitl(["--speedup", "0", "--check", "hover", "--log", str(tmp_path), "--instance", str(inst)])
-    try:
-        out, err = p.communicate(timeout=240)
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode == 0, err
+def test_check_hover_lands_and_writes_a_tlog(tmp_path, instance):
+    inst = instance
+    r, left = run_in_group([sys.executable, "-m", "sitl.cli", "--speedup", "0", "--check", "hover", "--log",
+                            str(tmp_path), "--instance", str(inst)], 240, cwd=REPO, env=ENV)
+    assert r.returncode == 0, r.stderr
+    assert not left, f"mars-sitl exited but left {left} running"
+    err = r.stderr
     assert "check hover passed: landed" in err
     assert f"tcp:127.0.0.1:{4560 + inst}" in err and f"sysid {1 + inst}" in err
     tlog = tmp_path / "flight.tlog"
@@ -75,7 +48,7 @@ def test_check_hover_lands_and_writes_a_tlog(tmp_path):
     assert {"ODOMETRY", "HIL_SENSOR", "HIL_ACTUATOR_CONTROLS", "DISTANCE_SENSOR", "HIL_OPTICAL_FLOW"} <= kinds
     n_sensor = sum(" HIL_SENSOR " in ln for ln in lines)
     assert n_sensor > 30 * 500          # the whole flight (> 30 s at 500 Hz)
-    assert _port_free(4560 + inst) and not _our_children(inst)
+    assert port_free(4560 + inst)
 
 
 @pytest.mark.parametrize("flag,value", [("--speedup", "-1"), ("--wind", "1,2,3,4"), ("--home", "north"),
@@ -110,24 +83,25 @@ def test_help_lists_every_flag_with_defaults():
 
 
 @pytest.mark.slow
-def test_sigterm_stops_both_processes_and_frees_the_ports():
-    inst = free_instance()
-    p = _mars_sitl(["--speedup", "1", "--instance", str(inst)])
+def test_sigterm_stops_both_processes_and_frees_the_ports(instance):
+    inst = instance
+    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--speedup", "1", "--instance", str(inst)], cwd=REPO,
+                         env=ENV, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while _port_free(4560 + inst) or len(_our_children(inst)) < 2:
+        # the launcher and its two children (sitl.hil, autopilot), all in the group it leads
+        while port_free(4560 + inst) or len(group_pids(p.pid)) < 3:
             assert time.monotonic() < deadline and p.poll() is None
             time.sleep(0.2)
         time.sleep(1.0)
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=15)
         deadline = time.monotonic() + 5
-        while _our_children(inst) and time.monotonic() < deadline:
+        while group_pids(p.pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not _our_children(inst)
-        assert _port_free(4560 + inst)
+        assert not group_pids(p.pid)
+        assert port_free(4560 + inst)
     finally:
-        if p.poll() is None:
-            p.kill()
-        for pid in _our_children(inst):
-            os.kill(pid, signal.SIGKILL)
+        stop_process(p, ((signal.SIGKILL, 5.0),))
+        reap_group(p.pid, grace_s=0.0)
