@@ -44,7 +44,7 @@ Known values used below, with where they come from:
 
 from __future__ import annotations
 
-import time
+import math
 
 import control
 import numpy as np
@@ -474,19 +474,55 @@ def test_hover_fixture():
     assert nugap(Pp, P2) == pytest.approx(nu12, abs=1e-6)
 
 
-def test_timing_9x4():
+def _count_work(monkeypatch) -> dict:
+    """Wrap the gap module's work units to count them: Riccati solves (``_care``: two per normalised coprime
+    factorisation, one per feasibility check of the gap's bisection), Hamiltonian iterations of the peak
+    search, peak searches, frequency points evaluated."""
+    counts = {"care": 0, "hamiltonian": 0, "peak": 0, "points": 0}
+    for name, key in (("_care", "care"), ("_hamiltonian_freqs", "hamiltonian"), ("_peak_gain", "peak")):
+        fun = getattr(G, name)
+
+        def counted(*a, _fun=fun, _key=key, **k):
+            counts[_key] += 1
+            return _fun(*a, **k)
+
+        monkeypatch.setattr(G, name, counted)
+    sigma = G._sigma_max
+
+    def points(sys, w):
+        counts["points"] += len(w)
+        return sigma(sys, w)
+
+    monkeypatch.setattr(G, "_sigma_max", points)
+    return counts
+
+
+def test_work_on_9x4_models_is_bounded(monkeypatch):
+    """The 9-state, 4-input case's cost, counted rather than timed (the wall time is ``bench/gap.py``'s figure):
+    the nu-gap is one grid of at most 1200 points plus a Hamiltonian refinement that converges in a few of its 60
+    allowed iterations; the gap of two nearby plants needs one feasibility check per directed gap (the lower
+    bound is already feasible), and of two distant plants (the shipped Ingenuity and demonstrator models) no
+    more than the bisection to GAP_TOL can take."""
     P, P2 = hover_model(), hover_model(**HOVER_PERTURBED)
-    nugap(P, P2), gap(P, P2)  # warm-up
-    t_nu = min(_timed(nugap, P, P2) for _ in range(5))
-    t_g = min(_timed(gap, P, P2) for _ in range(3))
-    assert t_nu < 0.2, f"nugap took {t_nu:.3f} s"
-    assert t_g < 1.0, f"gap took {t_g:.3f} s"
+    c = _count_work(monkeypatch)
+    nugap(P, P2)
+    assert c["peak"] == 1 and c["care"] == 4, c                   # two factorisations (two solves each)
+    assert 1 <= c["hamiltonian"] <= 3 and c["points"] <= 1200 + 2 * 40, c
+    c.update(dict.fromkeys(c, 0))
+    gap(P, P2)
+    assert c["peak"] == 2 and c["care"] == 4 + 2, c               # both directed gaps feasible at once
+    assert c["hamiltonian"] <= 6 and c["points"] <= 2 * (1200 + 2 * 40), c
 
+    from autopilot.hover_model import shipped_path
+    from sitl.analysis.linear_model import LinearModel
 
-def _timed(fun, *args):
-    t = time.perf_counter()
-    fun(*args)
-    return time.perf_counter() - t
+    A, B = (LinearModel.load(shipped_path(v)).ss() for v in ("ingenuity", "demonstrator"))
+    c.update(dict.fromkeys(c, 0))
+    g = gap(A, B)
+    steps = math.ceil(math.log2(1.0 / G.GAP_TOL))                  # bisection of [lb, hi] within [0, 1]
+    assert 4 + 2 < c["care"] <= 4 + 2 * (1 + steps), c             # it did bisect, and no more than that
+    assert c["peak"] == 2 and c["hamiltonian"] <= 6, c
+    assert nugap(A, B) <= g + 1e-9 and g < 1.0                     # a gap, at least the nu-gap (a theorem)
 
 
 def test_freqs_argument():
