@@ -24,7 +24,8 @@ A campaign file::
 The *nominal* value of a parameter is the vehicle preset's, replaced by the scenario's environment
 (e.g. complex-gust's 10 m/s gust) and then by ``[set]``: exactly what ``run_scenario`` flies without
 dispersions.  Every value a distribution can give must lie inside the parameter's range (checked here,
-before any run): ``normal`` is accepted only if mean +- 6 std is inside (else use ``truncnormal``).
+before any run): ``normal`` is accepted only if mean +- 6 std is inside (else use ``truncnormal``), and a
+``truncnormal``'s [low, high] must come within 30 std of its mean (else it cannot be drawn from).
 
 Seeds and draws (reproducibility): run ``i`` flies with seed ``s_i``, the first 32-bit word of
 ``SeedSequence(seed, spawn_key=(i,))`` -- i.e. ``SeedSequence(seed).spawn(n)[i]``, independent of ``n``,
@@ -34,8 +35,9 @@ values do not depend on the order of the table nor on which other parameters are
 stream is independent of the simulation's own ``default_rng(s_i)`` (turbulence).  A run is therefore
 reproduced by ``run_scenario(scenario, controller, vehicle, s_i, sets=[...drawn values...])``.
 
-Errors are :class:`CampaignError` with one line ``FILE:LINE: key path: what is wrong`` (the line when it
-can be found in the text).
+Errors are :class:`CampaignError` with one line ``FILE:LINE: key path: what is wrong`` for every
+malformed value, whatever its type (the line is left out only for a key that is missing altogether);
+tests/test_campaign_reliability.py fuzzes the values with hypothesis.
 """
 
 from __future__ import annotations
