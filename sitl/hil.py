@@ -3,9 +3,11 @@
     python -m sitl.hil [--instance N] [--scenario NAME | --start ground|hover:ALT] [--vehicle V] [--seed N]
                        [--set NAME=VALUE ...] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S]
                        [--speedup X] [--duration S] [--home LAT,LON,ALT] [--log DIR] [--record FILE.npz]
+                       [--step-wait S]
 
-It listens on TCP 127.0.0.1:(4560 + instance) and accepts one autopilot (``python -m autopilot``), then per
-control tick k (``autopilot.mavlink_hil`` documents the messages):
+It listens on TCP 127.0.0.1:(4560 + instance) and accepts one autopilot (``python -m autopilot``, or PX4's
+simulator module), waits for its first HEARTBEAT (bounded; PX4 sends one at once, as jMAVSim requires), then
+per control tick k (``autopilot.mavlink_hil`` documents the messages):
 
     (the plant is at x_{k+1}: stepped from x_k with the command from tick k-1)
     sample and send tick k+1 (sensors arriving at t_{k+1}, truth at x_{k+1}, HIL_SENSOR last)
@@ -22,10 +24,28 @@ then the run stops with "autopilot link lost", exit status 1).  A HEARTBEAT with
 autopilot ends the run normally (exit 0); so does the end of ``--duration``, announced to the autopilot the
 same way.  Stale, out-of-order or malformed messages are counted and dropped (stats on stderr at the end).
 
-Flight record: ``--log DIR`` writes ``DIR/flight.tlog``, every frame of the link both ways (sensors, truth,
-commands, setpoints, estimates; the per-tick ODOMETRY truth only every 10th tick, 50 Hz, like
-HIL_STATE_QUATERNION), each behind the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the
-run's start, plus simulation time), flushed at least every 0.5 s of wall time and every simulated second.
+Answers (PX4's behaviour): a HIL_ACTUATOR_CONTROLS stamped t_j >= t_k answers every pending tick up to t_j,
+and its command holds for them (``covered_ticks``); a stamp after the last tick sent is dropped
+(``future_commands``), an earlier one is stale.  Our autopilot answers every tick with its own stamp, so its
+flights stay the in-process ones bit for bit.  PX4 answers once per actuator update with the latest HIL_SENSOR
+time it has seen, so a tick may never get an answer of its own: with a peer whose HEARTBEAT says
+MAV_AUTOPILOT_PX4 (12), a tick waits at most ``--step-wait`` wall s (default 10 ms, Gazebo's wait) and then the
+last command holds (``held_ticks``; a late answer takes over from the next tick, ``late_commands``); the link is
+lost after ``--link-timeout`` s without any answer.
+
+Ground truth only to a peer that asks for it: COMMAND_LONG SET_MESSAGE_INTERVAL (511; param1 = 331 ODOMETRY or
+115 HIL_STATE_QUATERNION, param2 = interval us, 0 default: ODOMETRY every tick, HIL_STATE_QUATERNION 50 Hz;
+-1 off) or REQUEST_MESSAGE (512: one instance, with the next tick), each answered by COMMAND_ACK with the next
+tick.  Requests that arrive before the peer's first HEARTBEAT apply from tick 0 (our autopilot sends them
+first: ODOMETRY every tick on truth feedback, once on its filter).  PX4 asks for HIL_STATE_QUATERNION at 5 ms
+and never for ODOMETRY; an ODOMETRY request from a PX4 peer is DENIED (PX4 takes ODOMETRY as external vision).
+
+Flight record: ``--log DIR`` writes ``DIR/flight.tlog``, every frame of the link both ways (the greeting,
+sensors, commands, setpoints, estimates, truth sent; a per-tick ODOMETRY stream only every 10th tick) and the
+ODOMETRY truth every 10th tick (50 Hz) whether or not the peer asked for it (record only, not sent), each behind
+the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the run's start, plus simulation time), flushed at
+least every 0.5 s of wall time and every simulated second.  Interrupted (Ctrl-C, SIGTERM), the run ignores
+further signals while it announces the end, flushes the record and prints its summary: one line, no traceback.
 ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
 """
 
