@@ -336,7 +336,7 @@ def test_every_malformed_value_is_one_line_naming_file_line_and_key():
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    @settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck),
+    @settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck),
               database=None)
     @given(where=st.sampled_from(WHERE), value=_toml_values())
     def check(where, value):

@@ -156,7 +156,23 @@ def _worker_init(started, stopping, parent_pid: int) -> None:
     global _STARTED, _STOPPING
     _STARTED, _STOPPING = started, stopping
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the parent decides
+    if hasattr(signal, "pthread_sigmask"):  # blocked from the fork (see _sigint_blocked) until ignored
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     _die_with_parent(parent_pid)
+
+
+class _sigint_blocked:
+    """SIGINT blocked in this thread (it stays pending, never lost; another thread of the parent takes it
+    meanwhile): a worker forked now inherits the mask, so a Ctrl-C while it is still importing cannot kill
+    it before its initializer ignores SIGINT."""
+
+    def __enter__(self):
+        self.old = (signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                    if hasattr(signal, "pthread_sigmask") else None)
+
+    def __exit__(self, *exc):
+        if self.old is not None and signal.SIGINT not in self.old:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def _call(fn: Callable, job: RunJob):
@@ -180,7 +196,8 @@ class _Pool:
                                       initargs=(self.started, self.stopping, os.getpid()))
 
     def submit(self, fn, job):
-        f = self.ex.submit(_call, fn, job)
+        with _sigint_blocked():  # a submit may spawn a worker
+            f = self.ex.submit(_call, fn, job)
         f.add_done_callback(self.done.put)
         return f
 
