@@ -6,7 +6,9 @@ cluster, with a per-run table, a summary and plots.
     res = run_campaign(load_campaign("campaigns/complex-gust-robustness.toml"), "out/cg", workers=2)
 
 CLI: ``python -m sitl.campaign FILE [--workers N] [--scheduler local|ADDRESS] [--out DIR] [--json]`` (also
-``mars-sitl campaign ...``).  The file format and the seeding rules: :mod:`sitl.campaign.spec`.
+``mars-sitl campaign ...``).  The file format and the seeding rules: :mod:`sitl.campaign.spec`; how runs are
+submitted, retried, isolated and stopped: :mod:`sitl.campaign.execute`; the code fingerprint every record
+carries: :mod:`sitl.campaign.fingerprint`; stand-in jobs for tests and benchmarks: :mod:`sitl.campaign.standin`.
 """
 
 from .execute import Engine, default_workers

@@ -24,9 +24,11 @@ an address connects a ``Client`` to an existing scheduler whose workers can impo
 most ``worker_wait_s`` for a worker.  Every Dask worker checks the code fingerprint of the campaign against
 its own before flying (a mismatch ends the campaign with a one-line error).
 
-Stopping (Ctrl-C, see :class:`Stop`): a soft stop submits nothing more, cancels what has not started and
-lets the runs in flight finish (their records are yielded); a hard stop abandons the runs in flight
-(workers terminated).  Runs cancelled or abandoned are listed in ``Stop.not_run``.
+Stopping (Ctrl-C, see :class:`Stop`): a soft stop submits nothing more and lets the runs in flight finish
+(their records are yielded); on the local pool the runs submitted but not started are cancelled (those
+already handed to a worker skip, told by an Event), on Dask the submitted ones (a window) finish too.  A
+hard stop abandons the runs in flight (local workers terminated, Dask futures cancelled).  Runs cancelled
+or abandoned are listed in ``Stop.not_run``; none that finished is ever dropped.
 """
 
 from __future__ import annotations
