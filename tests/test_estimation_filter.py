@@ -324,3 +324,41 @@ def test_zero_rate_aiding_only_at_rest(at_rest):
         assert xn[12] == pytest.approx(b[2], abs=1e-4)            # the aligned bias is kept
         assert yaw_est == pytest.approx(yaw, rel=0.05)            # and the turn is followed
         assert est.status.ground.fused > 20                       # zero velocity still fused
+
+
+def test_rangefinder_lockout_resets_height_and_vertical_velocity_and_recovers():
+    """(issue 13, no lockout) The ground under the rangefinder rises 0.5 m at 30 s (a step the flat-ground
+    model does not know): every reading is 16 sigma off and refused.  After ``rng_reset_n`` refusals the
+    filter resets the states the rangefinder observes (height to the reading, vertical velocity and vertical
+    accelerometer bias opened), announced in ``range.resets``; the next readings are fused again and the
+    source stays healthy -- no lockout, no divergence."""
+    base = stream()
+    step, t_step = 0.5, 30.0
+    h = 3.0 - EkfParams().cam_pos_z          # camera height over the old ground from 30 s (the legs at 3 m)
+    k = h / (h - step)                       # translational flow over the raised ground
+
+    def raised(s):
+        if s.t_us < t_step * 1e6:
+            return s
+        if isinstance(s, RangeSample):
+            return s._replace(distance_m=s.distance_m - step)
+        if isinstance(s, FlowSample):        # rotation part (the pipeline's gyro) unchanged
+            return s._replace(flow_x=s.gyro_x + (s.flow_x - s.gyro_x) * k,
+                              flow_y=s.gyro_y + (s.flow_y - s.gyro_y) * k)
+        return s
+
+    samples = [raised(s) for s in base.samples]
+    r = fly(NavFilter(EkfParams(), G_MARS), dataclasses.replace(base, samples=samples))
+    p = EkfParams()
+    st = r.statuses[-1]
+    assert st.range.resets == 1
+    # refused only for the run that leads to the reset (50 Hz: rng_reset_n readings), fused afterwards
+    assert p.rng_reset_n <= st.range.rejected <= p.rng_reset_n + 5
+    after = status_at(r, t_step + 1.5)
+    assert after.range.healthy and after.range.consecutive_rejects == 0 and "range" not in after.reasons
+    # the height follows the new ground: 0.5 m less above it, within 5 cm, from 1 s after the step on
+    w = r.window(t_step + 1.0, 44.0)
+    err = r.hgt_err()[w] - step          # estimate NED z against truth shifted by the step (0.5 m lower)
+    assert np.abs(err).max() < 0.05, np.abs(err).max()
+    # velocity stays good (no divergence)
+    assert r.rms(r.vel_err(), w) < 0.05

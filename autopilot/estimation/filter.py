@@ -540,13 +540,19 @@ class NavFilter:
         if self._fuse(src, m, self.p.rng_gate, s.t_us):
             return
         if m is not None and src.consecutive >= self.p.rng_reset_n and not self._ground_at(s.t_us):
-            # the height has drifted away from a consistent rangefinder: reset it to the measurement
+            # the height has drifted away from a rangefinder the health logic still trusts (the gate, sized by
+            # an over-confident covariance, refuses every reading: lockout): reset the states it observes, as
+            # EKF2 resets height and vertical velocity -- the height to the measurement, the vertical velocity's
+            # variance opened to at least vel_init_sd, both decorrelated, so that the next readings correct
+            # them instead of being refused (a wider opening, e.g. to the rate the rejected run implies,
+            # let a terrain step's jump read as a velocity and the velocity diverge: tested)
             R = leveling.rotation(self._xn)
             self._xn[2] = GROUND_Z - s.distance_m * R[2, 2] - R[2] @ self._rng_cfg.offset
             P = self._ekf.P
-            P[2, :] = 0.0
-            P[:, 2] = 0.0
-            P[2, 2] = self.p.rng_noise ** 2
+            for i, var in ((2, self.p.rng_noise ** 2), (5, max(P[5, 5], self.p.vel_init_sd ** 2))):
+                P[i, :] = 0.0
+                P[:, i] = 0.0
+                P[i, i] = var
             src.resets += 1
             src.consecutive = 0
             if self._rec is not None:
