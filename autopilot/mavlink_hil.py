@@ -28,10 +28,14 @@ sitl -> autopilot, per control tick k (t_k = time_usec, simulation time in us si
     derotation gyro integrals (rad), quality, distance (m, -1 unknown).
   - DEBUG_VECT (250) named ``INCL`` when an inclinometer sample arrives: there is no standard inclinometer
     message; x = roll (rad), y = pitch (rad), z = 1.0 if valid (on the ground) else 0.0, time_usec = sample time.
-  - ODOMETRY (331): ground truth, float32-exact (for ``--feedback truth`` and the flight record):
+  - ODOMETRY (331), only to a peer that asked (SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, below): ground truth,
+    float32-exact (for ``--feedback truth``, the filter's initial condition and the flight record):
     frame_id = child_frame_id = MAV_FRAME_LOCAL_NED (1): position and *velocity* NED (m, m/s), q (w, x, y, z)
-    body FRD -> NED, body rates FRD (rad/s), pose_covariance[0] = NaN (unknown), estimator_type 0.
-  - HIL_STATE_QUATERNION (115): the same truth for standard consumers (quantised: degE7, mm, cm/s, mG).
+    body FRD -> NED, body rates FRD (rad/s), pose_covariance[0] = NaN (unknown), estimator_type 0.  Never to
+    PX4 (it would publish it as external-vision odometry).
+  - HIL_STATE_QUATERNION (115), only when asked (PX4 asks at 5 ms): the same truth for standard consumers
+    (quantised: degE7, mm, cm/s, mG).
+  - COMMAND_ACK (77) for each request.
   - HIL_SENSOR (107), last: the IMU (accel m/s^2 specific force, gyro rad/s, FRD), id 0, fields_updated =
     ACCEL | GYRO (0x3F; Mars: no magnetometer, no barometer).  Its time_usec is the autopilot's only clock; its
     arrival completes tick k (the samples of the tick are the IMU first, then the others in the order sent).
@@ -39,8 +43,13 @@ autopilot -> sitl, per tick: HIL_ACTUATOR_CONTROLS (93) answering tick k (time_u
   LOCKSTEP, mode = 1 | 128 when armed), then POSITION_TARGET_LOCAL_NED (85, time_boot_ms = t_k // 1000) with
   the setpoint the core flew (NED m, m/s, m/s^2, yaw rad; type_mask 0xFFFF when idle: nothing to fly).  Every
   10th tick also LOCAL_POSITION_NED + ATTITUDE_QUATERNION with the core's state estimate (for the record).
-Either side: HEARTBEAT.  ``system_status`` MAV_STATE_POWEROFF (8) announces a deliberate end of the run
-(the peer then closes): a close without it is a lost link.
+  On connecting, before its first HEARTBEAT: COMMAND_LONG (76) SET_MESSAGE_INTERVAL (511, param1 = 331,
+  param2 = one control period in us) on truth feedback, REQUEST_MESSAGE (512, param1 = 331: once, the launch
+  pad) on the filter.  PX4's simulator module sends SET_MESSAGE_INTERVAL (param1 = 115, param2 = 5000) and
+  one HEARTBEAT with autopilot MAV_AUTOPILOT_PX4 (12), and answers with the latest HIL_SENSOR time it has seen.
+Either side: HEARTBEAT (the autopilot's first one starts the sensor data).  ``system_status``
+MAV_STATE_POWEROFF (8) announces a deliberate end of the run (the peer then closes): a close without it is a
+lost link.
 """
 
 from __future__ import annotations

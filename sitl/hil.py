@@ -179,20 +179,36 @@ class SimLink:
         self.writer.log = self.parser.log = self._prelog     # the greeting goes into the record too
         self.set_stamp(int(time.time() * 1e6))
         try:
-            while not self.peer_heartbeat:
-                frames = self._frames
-                while frames and not self.peer_heartbeat:
-                    fr = frames.pop(0)
-                    if fr.msgid == M.HIL_ACTUATOR_CONTROLS.msgid:
-                        self.counts["stale_commands"] += 1      # an answer before any tick
-                    else:
-                        self._other(fr)
-                if self.peer_heartbeat:
+            pending: list = []
+            while True:
+                pending += self._frames
+                self._frames = []
+                hb = next((f for f in pending if f.msgid == M.HEARTBEAT.msgid), None)
+                if hb is not None:
                     break
                 self._read(0, f"the autopilot sent no HEARTBEAT within {self._timeout:g} s of connecting "
                               "(PX4 and our autopilot send one at once)")
+            self._identify(hb)          # who it is decides what its requests get (ODOMETRY never to PX4)
+            for fr in pending:
+                if fr.msgid == M.HIL_ACTUATOR_CONTROLS.msgid:
+                    self.counts["stale_commands"] += 1      # an answer before any tick
+                else:
+                    self._other(fr)
         finally:
             self.writer.log = self.parser.log = None
+
+    def _identify(self, fr) -> None:
+        """The peer's first HEARTBEAT: MAV_AUTOPILOT_PX4 (12) is PX4's simulator module."""
+        try:
+            autopilot = M.decode_heartbeat(fr.payload)[1]
+        except Exception:
+            self.counts["decode_error"] += 1
+            return
+        self.peer_heartbeat = True
+        self.counts["peer_autopilot"] = autopilot
+        if autopilot == M.MAV_AUTOPILOT_PX4:
+            self.px4 = True
+            self._odo = [None, -1, False]       # PX4 would take ODOMETRY as external vision
 
     def enable_tlog(self) -> bytearray:
         self.tlog = bytearray(self._prelog)
@@ -299,14 +315,9 @@ class SimLink:
             if mid == M.POSITION_TARGET_LOCAL_NED.msgid:
                 self._setpoint = M.decode_position_target(fr.payload)
             elif mid == M.HEARTBEAT.msgid:
-                _typ, autopilot, _base, status = M.decode_heartbeat(fr.payload)
                 if not self.peer_heartbeat:
-                    self.peer_heartbeat = True
-                    self.counts["peer_autopilot"] = autopilot
-                    if autopilot == M.MAV_AUTOPILOT_PX4:
-                        self.px4 = True
-                        self._odo = [None, -1, False]    # PX4 would take ODOMETRY as external vision
-                if status == M.MAV_STATE_POWEROFF:
+                    self._identify(fr)
+                if M.decode_heartbeat(fr.payload)[3] == M.MAV_STATE_POWEROFF:
                     raise PeerEnded()
             elif mid == M.COMMAND_LONG.msgid:
                 self._command(fr)

@@ -27,7 +27,7 @@ from autopilot import mavlink_hil as M  # noqa: E402
 from autopilot.actuators import encode_controls  # noqa: E402
 from autopilot.hil_link import HilLink  # noqa: E402
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample, TruthSample  # noqa: E402
-from sitl.launch import free_instance  # noqa: E402
+from sitl.launch import free_instance, release_instance  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -69,6 +69,9 @@ CASES = [
     (M.add_inclinometer, (TILT,), lambda m: m.debug_vect_encode(b"INCL", TILT.t_us, TILT.roll, TILT.pitch, 1.0)),
     (M.add_actuator_controls, (4000, encode_controls([0.1, 0.02, -0.03, 0.01], True), True),
      lambda m: m.hil_actuator_controls_encode(4000, encode_controls([0.1, 0.02, -0.03, 0.01], True), 129, 1)),
+    (M.add_command_long, (511, 331.0, 2000.0), lambda m: m.command_long_encode(0, 0, 511, 0, 331.0, 2000.0, 0, 0, 0,
+                                                                              0, 0)),
+    (M.add_command_ack, (511, 2, 7, 1), lambda m: m.command_ack_encode(511, 2, 0, 0, 7, 1)),
 ]
 
 
@@ -227,6 +230,130 @@ def test_autopilot_link_counts_out_of_order_and_incomplete():
     finally:
         a.close()
         b.close()
+
+
+def test_autopilot_link_ignores_a_rangefinder_not_looking_down_and_keeps_acks():
+    """DISTANCE_SENSOR is height only with orientation 25 (downward): any other is counted and ignored."""
+    a, b = socket.socketpair()
+    try:
+        link = HilLink()
+        link.sock = a
+        a.settimeout(2.0)
+        w = M.Writer(1, 200)
+        for orient in (0, 24, 25):
+            v = list(M._distance_values(RANGE._replace(t_us=4000)))
+            v[6] = orient
+            w.add(M.DISTANCE_SENSOR, *v)
+        M.add_command_ack(w, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_RESULT_DENIED)
+        M.add_hil_sensor(w, IMU._replace(t_us=4000))
+        b.sendall(w.take())
+        tick = link.recv_tick()
+        ranges = [s for s in tick.samples if isinstance(s, RangeSample)]
+        assert len(ranges) == 1 and ranges[0].distance_m == RANGE.distance_m
+        assert link.counts["range_not_downward"] == 2
+        assert link.acks == {M.MAV_CMD_SET_MESSAGE_INTERVAL: M.MAV_RESULT_DENIED}
+        assert link.counts["unexpected_msg"] == 0
+    finally:
+        a.close()
+        b.close()
+
+
+def _simlink_pair(heartbeat_autopilot, requests):
+    """A sitl SimLink on a free port and a client that sends ``requests`` (COMMAND_LONG params) then one
+    HEARTBEAT; -> (link, client socket) once the link has accepted and greeted."""
+    import threading
+
+    from sitl.hil import SimLink
+
+    inst = free_instance()
+    link = SimLink(4560 + inst, accept_timeout_s=20.0, link_timeout_s=5.0)
+    th = threading.Thread(target=link.accept, daemon=True)
+    th.start()
+    deadline = time.monotonic() + 20
+    while True:
+        c = socket.socket()
+        try:
+            c.connect(("127.0.0.1", 4560 + inst))
+            break
+        except OSError:
+            c.close()
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+    c.settimeout(5.0)
+    w = M.Writer(1, 1)
+    for cmd, *params in requests:
+        M.add_command_long(w, cmd, *params)
+    M.add_heartbeat(w, M.MAV_TYPE_COAXIAL, heartbeat_autopilot, 0, M.MAV_STATE_ACTIVE)
+    c.sendall(w.take())
+    th.join(10)
+    assert not th.is_alive()
+    return link, c, inst
+
+
+def _ticks(link, c, n):
+    """Send ticks 0..n-1 (t = 2 ms k); -> the client's frames, by message name, with time_usec where it has one."""
+    from sitl.hil import SimLink  # noqa: F401
+
+    for k in range(n):
+        t = 2000 * k
+        link.send_tick(k, [IMU._replace(t_us=t)], TRUTH._replace(t_us=t))
+    p, out = M.Parser(), {}
+    want = n
+    while want:
+        for f in p.feed(c.recv(65536)):
+            name = M.MESSAGES[f.msgid].name
+            val = M.COMMAND_ACK.struct.unpack(f.payload)[:2] if name == "COMMAND_ACK" else \
+                M.MESSAGES[f.msgid].struct.unpack(f.payload)[0]
+            out.setdefault(name, []).append(val)
+            want -= name == "HIL_SENSOR"
+    return out
+
+
+def test_sitl_sends_truth_only_on_request_and_covers_pending_ticks():
+    """Our autopilot's requests (before its heartbeat) apply from tick 0: ODOMETRY every tick, HIL_STATE_QUATERNION
+    at the default 50 Hz; an unknown message is UNSUPPORTED.  A reply stamped t_j answers every pending tick up to
+    t_j; one stamped after the last tick sent is dropped."""
+    link, c, inst = _simlink_pair(M.MAV_AUTOPILOT_GENERIC, [(M.MAV_CMD_SET_MESSAGE_INTERVAL, 331, 2000),
+                                                            (M.MAV_CMD_SET_MESSAGE_INTERVAL, 115, 0),
+                                                            (M.MAV_CMD_REQUEST_MESSAGE, 33)])
+    try:
+        got = _ticks(link, c, 12)
+        assert got["ODOMETRY"] == [2000 * k for k in range(12)]
+        assert got["HIL_STATE_QUATERNION"] == [0, 20000]
+        assert got["COMMAND_ACK"] == [(511, 0), (511, 0), (512, M.MAV_RESULT_UNSUPPORTED)]
+        assert not link.px4 and link.counts["requests_refused"] == 1
+        w = M.Writer(1, 1)
+        M.add_actuator_controls(w, 10 ** 9, [0.5] * 16, True)        # after every tick sent: dropped
+        M.add_actuator_controls(w, 4000, [0.25] * 16, True)          # answers ticks 0, 2000 and 4000
+        c.sendall(w.take())
+        controls, armed, _ = link.recv_command(0)
+        assert armed and controls[0] == 0.25 and link.counts["future_commands"] == 1
+        assert link.recv_command(2000)[0][0] == 0.25 and link.recv_command(4000)[0][0] == 0.25
+        assert link.counts["commands"] == 1 and link.counts["covered_ticks"] == 2
+    finally:
+        c.close()
+        link.close()
+        release_instance(inst)
+
+
+def test_sitl_refuses_odometry_to_px4_and_holds_an_unanswered_tick():
+    """PX4 (autopilot 12): ODOMETRY DENIED, never sent; HIL_STATE_QUATERNION at the 5 ms it asks (on the 2 ms tick
+    grid); a tick it does not answer holds the last command after the step wait."""
+    link, c, inst = _simlink_pair(M.MAV_AUTOPILOT_PX4, [(M.MAV_CMD_SET_MESSAGE_INTERVAL, 115, 5000),
+                                                        (M.MAV_CMD_SET_MESSAGE_INTERVAL, 331, 2000)])
+    try:
+        assert link.px4
+        got = _ticks(link, c, 12)
+        assert "ODOMETRY" not in got and link.counts["odometry_sent"] == 0
+        assert got["COMMAND_ACK"] == [(511, 0), (511, M.MAV_RESULT_DENIED)]
+        assert got["HIL_STATE_QUATERNION"] == [0, 6000, 10000, 16000, 20000]
+        t0 = time.monotonic()
+        controls, armed, _ = link.recv_command(0)                    # nothing sent: held after the step wait
+        assert time.monotonic() - t0 < 1.0 and not armed and link.counts["held_ticks"] == 1
+    finally:
+        c.close()
+        link.close()
+        release_instance(inst)
 
 
 # ---------------------------------------------------------------- processes: lost peers
