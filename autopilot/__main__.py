@@ -8,7 +8,10 @@ It connects to the simulator on TCP 127.0.0.1:(4560 + instance) (retrying, bound
 and runs one loop per control tick: receive the tick's samples (``HilLink.recv_tick``; HIL_SENSOR's time is
 this process's only clock), step the ``FlightCore``, service the GCS endpoint (``service(t_us)``, once per
 step), answer with HIL_ACTUATOR_CONTROLS.  The core is initialised from the first tick's truth (the launch pad;
-``hil_link.initial_condition``), on the ground unless ``--airborne``.
+``hil_link.initial_condition``), on the ground unless ``--airborne``.  The truth is asked for, not assumed
+(``hil_link``: ODOMETRY every tick on ``--feedback truth``, once on ``ekf``); a simulator that sends none (Gazebo's
+plugin, jMAVSim) stops a truth-fed core at the first such tick with one line naming ODOMETRY (exit 1), while
+on its filter the core starts at the origin, heading north.
 
 What it flies:
 - nothing given: the vehicle sits disarmed on the ground (a ground station arms it and flies missions over
