@@ -35,6 +35,15 @@ SET_POSITION_TARGET_GLOBAL_INT in frames 0/5 AMSL, 3/6 above home) are passed on
 and/or velocity and yaw as the type_mask says; acceleration, force and yaw rate are not used.  Refusals of
 these streamed messages are announced at most once a second per reason.
 
+Who may command (``autopilot.gcs.signing`` for the signing rules): with a signing key every received message
+must be signed with it (unsigned, forged and replayed ones are dropped, counted in :attr:`refused` and each
+cause announced once by STATUSTEXT); with MAV_GCS_SYSID > 0 only that system may command (commands other than
+telemetry requests, SET_MODE, setpoints, mission and parameter writes, SETUP_SIGNING): others get DENIED (a
+command) or nothing, counted and announced once per system.  SETUP_SIGNING sets or (all-zero key) clears the
+key: with signing on it must itself be signed with the current key; with signing off it is taken from any
+system allowed to command.  The peer addresses of ground stations that heartbeat or command are protected
+in the peer table (``mavio``).
+
 Home: the ``home`` argument, else the navigator's ``home`` attribute when it is a ``geodesy.Home``, else
 Jezero (``geodesy.JEZERO_HOME``); a 'home' event with ``status.extra["home"]`` replaces it.
 """
@@ -65,6 +74,7 @@ from .mavio import UdpLink, mavlink
 from .missionproto import MissionProtocol
 from .paramproto import ParamProtocol
 from .settings import HEARTBEAT_HZ, STREAM_GROUPS, TAKEOFF_FALLBACK_M, TAKEOFF_PARAM, GcsParams
+from .signing import Signing
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +84,15 @@ HEARTBEAT_WALL_S = 1.0          # never longer than this of wall time between tw
 REFUSAL_REPEAT_S = 1.0          # the same refusal of a streamed setpoint is announced at most once a second
 STATUSTEXT_LEN = 50
 _PARAM_MSGS = frozenset(("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"))
+# what "commanding" is (MAV_GCS_SYSID): every message that changes the vehicle ...
+_COMMANDING = frozenset(("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
+                         "SET_POSITION_TARGET_GLOBAL_INT", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT",
+                         "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_WRITE_PARTIAL_LIST", "PARAM_SET",
+                         "SETUP_SIGNING"))
+# ... except commands that only ask for telemetry (a second, monitoring ground station needs them)
+_TELEMETRY_COMMANDS = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                 M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_GET_HOME_POSITION,
+                                 M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
 _SETTINGS_FIELDS = {f: GcsParams.__dataclass_fields__[f] for f in GcsParams.__dataclass_fields__}
 SYSID_PARAM = _SETTINGS_FIELDS["sysid"].metadata["mav_name"]
 
@@ -82,7 +101,7 @@ class GcsEndpoint:
     def __init__(self, nav: VehicleCommands, params: ParamStore, out: str = "udp:127.0.0.1:14550",
                  sysid: int | None = None, compid: int = 1, home: Home | None = None,
                  wall_clock: Callable[[], float] = time.monotonic, mission_timeout_s: float = 1.5,
-                 mission_retries: int = 5, events_period_us: int = 10_000):
+                 mission_retries: int = 5, events_period_us: int = 10_000, signing: Signing | None = None):
         self.nav = nav
         self.params = params
         self.wall_clock = wall_clock
@@ -92,6 +111,10 @@ class GcsEndpoint:
         self.home = home if home is not None else nav_home if isinstance(nav_home, Home) else Home(*JEZERO_HOME)
         self.link = UdpLink(out, self.sysid, self.compid, wall_clock)
         self.mav = self.link.mav
+        self.signing = signing if signing is not None else Signing(None)
+        self.signing.prepare_outgoing(self.mav)
+        self.refused = {"unsigned": 0, "forged": 0, "replayed": 0, "not_gcs_sysid": 0}
+        self._refused_told: set = set()
         self.t_us = 0
         self.events_period_us = int(events_period_us)
         self._next_events = 0
@@ -177,8 +200,10 @@ class GcsEndpoint:
     def service(self, t_us: int) -> None:
         """Do what is due at simulation time ``t_us`` (µs); never blocks."""
         self.t_us = t_us
-        for msg, _sender in self.link.receive():
-            self._dispatch(msg)
+        if self.signing.enabled:
+            self.signing.prepare_outgoing(self.mav)
+        for msg, sender in self.link.receive():
+            self._dispatch(msg, sender)
         if t_us >= self.schedule.next_due:
             self._streams(t_us)
         if self.wall_clock() - self._hb_wall >= HEARTBEAT_WALL_S:
@@ -293,18 +318,46 @@ class GcsEndpoint:
         tc = getattr(msg, "target_component", 0)
         return ts in (0, self.sysid) and tc in (0, self.compid)
 
-    def _dispatch(self, msg: Any) -> None:
+    def _tell_once(self, key, text: str) -> None:
+        if key not in self._refused_told:
+            self._refused_told.add(key)
+            self.announce(M.MAV_SEVERITY_WARNING, text)
+
+    def _may_command(self, name: str, msg: Any, partner: tuple[int, int]) -> bool:
+        gcs = int(self._setting("gcs_sysid"))
+        if gcs == 0 or partner[0] == gcs or name not in _COMMANDING:
+            return True
+        if name in ("COMMAND_LONG", "COMMAND_INT") and msg.command in _TELEMETRY_COMMANDS:
+            return True
+        self.refused["not_gcs_sysid"] += 1
+        self._tell_once(("sysid", partner[0]), f"system {partner[0]} may not command (MAV_GCS_SYSID {gcs})")
+        if name in ("COMMAND_LONG", "COMMAND_INT"):
+            self.link.send(self.mav.command_ack_encode(msg.command, M.MAV_RESULT_DENIED, 0, 0, *partner))
+        return False
+
+    def _dispatch(self, msg: Any, sender: tuple[str, int] | None = None) -> None:
         name = msg.get_type()
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         if partner == (self.sysid, self.compid):
             return                       # our own traffic looped back
+        why = self.signing.verify(msg)
+        if why:
+            self.refused[why] += 1
+            self._tell_once(why, f"signing: {why} {name} from sys {partner[0]} refused")
+            return
         if name == "HEARTBEAT":
             if msg.type == M.MAV_TYPE_GCS:
                 self._gcs_heartbeat()
+                if sender is not None:
+                    self.link.protect(sender)
             return
         if not self._for_us(msg):
             self.ignored += 1
             return
+        if not self._may_command(name, msg, partner):
+            return
+        if sender is not None and name in _COMMANDING:
+            self.link.protect(sender)
         try:
             if name == "COMMAND_LONG":
                 self._command(from_command_long(msg), partner)
@@ -322,12 +375,30 @@ class GcsEndpoint:
                 self._target_global(msg)
             elif name == "REQUEST_DATA_STREAM":
                 self._data_stream(msg)
+            elif name == "SETUP_SIGNING":
+                self._setup_signing(msg, partner)
             else:
                 self.ignored += 1
         except Exception:
             # a bug on our or the navigator's side must not take the link down: log it, tell the GCS
             log.exception("handling %s failed", name)
             self.announce(M.MAV_SEVERITY_ERROR, f"internal error handling {name}")
+
+    def _setup_signing(self, m: Any, partner: tuple[int, int]) -> None:
+        """SETUP_SIGNING (no answer in the protocol; the outcome is announced, never the key)."""
+        key = bytes(bytearray(m.secret_key))
+        if len(key) != 32:
+            self.announce(M.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: the key must be 32 bytes")
+            return
+        try:
+            self.signing.set_key(key, int(m.initial_timestamp))
+        except OSError as exc:
+            self.announce(M.MAV_SEVERITY_ERROR, f"SETUP_SIGNING: key not saved ({exc.strerror or exc}); "
+                                                "signing state unchanged on disk")
+        self.signing.prepare_outgoing(self.mav)
+        self._refused_told.clear()
+        self.announce(M.MAV_SEVERITY_NOTICE, f"signing {'on' if self.signing.enabled else 'off'} "
+                                             f"(SETUP_SIGNING from system {partner[0]})")
 
     def _gcs_heartbeat(self) -> None:
         self._gcs_seen = self.wall_clock()

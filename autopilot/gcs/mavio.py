@@ -9,7 +9,11 @@ Addressing, as ArduPilot / PX4 SITL: the vehicle sends to its ``--out`` address 
 default, where ground stations listen with ``udpin``) from a socket bound to an ephemeral port on 127.0.0.1,
 and also answers whoever talks to it (the sender address of every datagram received becomes a peer that
 gets all traffic).  ``udpin:127.0.0.1:PORT`` instead binds PORT and only answers senders.  Only 127.0.0.1 /
-localhost are accepted: this product never sends traffic elsewhere.
+localhost are accepted: this product never sends traffic elsewhere.  The peer table holds MAX_PEERS senders;
+a new sender evicts the longest-silent one that is not *protected* (the endpoint protects the addresses of
+ground stations that heartbeat or command the vehicle), and when every slot is protected the newcomer is not
+answered (counted in ``stats.peers_refused``): fake source ports can never push a commanding ground station
+out.
 
 Parsing: every datagram is parsed on its own by a reset parser, so a garbage or truncated datagram can never
 swallow the valid message of the next one; within one datagram, if a garbage prefix hides a message the
@@ -68,6 +72,7 @@ class LinkStats:
         self.bad_datagrams = 0       # datagrams with no valid message at all
         self.unknown = 0             # messages with an id this dialect does not know
         self.send_errors = 0
+        self.peers_refused = 0       # new senders not answered: every peer slot held by a protected peer
 
 
 class UdpLink:
@@ -90,6 +95,7 @@ class UdpLink:
             self.sock.close()
             raise AddressError(f"cannot bind {address!r}: {exc.strerror or exc}") from None
         self.peers: dict[tuple[str, int], float] = {}
+        self.protected: set[tuple[str, int]] = set()
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=compid)
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
@@ -133,18 +139,27 @@ class UdpLink:
         now = self.wall_clock()
         if sender not in self.peers:
             if len(self.peers) >= MAX_PEERS:
-                oldest = min(self.peers, key=self.peers.__getitem__)
-                del self.peers[oldest]
+                free = [p for p in self.peers if p not in self.protected]
+                if not free:
+                    self.stats.peers_refused += 1
+                    return
+                del self.peers[min(free, key=self.peers.__getitem__)]
             self.peers[sender] = now
             self._refresh_dests(now)
         else:
             self.peers[sender] = now
+
+    def protect(self, sender: tuple[str, int]) -> None:
+        """Never evict ``sender`` for a newcomer (until it has been silent for PEER_EXPIRY_S)."""
+        if sender in self.peers:
+            self.protected.add(sender)
 
     def expire_peers(self) -> None:
         now = self.wall_clock()
         stale = [p for p, t in self.peers.items() if now - t > PEER_EXPIRY_S]
         for p in stale:
             del self.peers[p]
+            self.protected.discard(p)
         if stale:
             self._refresh_dests(now)
 

@@ -20,6 +20,9 @@ def param(default: float, units: str, lo: float, hi: float, mav_name: str, descr
 @dataclass(frozen=True)
 class GcsParams:
     sysid: int = param(1, "-", 1, 255, "SYSID_THISMAV", "MAVLink system id of the vehicle (applies at start)")
+    gcs_sysid: int = param(0, "-", 0, 255, "MAV_GCS_SYSID",
+                           "only this system id may command the vehicle (commands, modes, setpoints, mission "
+                           "and parameter writes); 0: any (ArduPilot's MAV_GCS_SYSID)")
     link_timeout: float = param(5.0, "s", 1.0, 120.0, "GCS_TIMEOUT",
                                 "GCS link lost after this long without a GCS heartbeat (wall-clock s)")
     rate_att: float = param(10.0, "Hz", 0.0, 100.0, "SR_ATT_HZ", "ATTITUDE, ATTITUDE_QUATERNION (sim-time Hz)")
