@@ -44,6 +44,8 @@ def _parser() -> _Parser:
                         help=f"MAVLink connection (default {DEFAULT_CONNECT})")
     common.add_argument("--json", action="store_true", help="machine-readable output")
     common.add_argument("--wait", type=float, default=15.0, help="seconds to wait for the vehicle (default 15)")
+    common.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="MAVLink 2 signing: FILE holds the vehicle's 32-byte key as 64 hex characters")
     ap = _Parser(prog="mars-gcs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     p = sub.add_parser("upload", parents=[common], help="upload a mission file")
@@ -109,7 +111,10 @@ def run(args) -> int:
     if args.cmd in ("upload",):
         m = missionfile.load(args.file)     # bad files fail before any traffic
     log = getattr(args, "log", None)
-    v = Vehicle(args.connect, log=log).connect(args.wait)
+    from .mav import read_signing_key
+
+    key = read_signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
+    v = Vehicle(args.connect, log=log, signing_key=key).connect(args.wait)
     try:
         if args.cmd == "upload":
             if isinstance(m, missionfile.Offsets):

@@ -64,16 +64,31 @@ class Ack:
         return RESULTS.get(self.result, str(self.result))
 
 
-class Vehicle:
-    """One vehicle over one link.  ``connect`` waits for its heartbeat (autopilot component)."""
+def read_signing_key(path: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key from FILE (64 hex characters), or a one-line ConnectError."""
+    try:
+        text = open(path, encoding="ascii").read().strip()
+        key = bytes.fromhex(text)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ConnectError(f"signing key {path}: {getattr(exc, 'strerror', None) or 'not hexadecimal'}") from None
+    if len(key) != 32:
+        raise ConnectError(f"signing key {path}: expected 64 hexadecimal characters (32 bytes)")
+    return key
 
-    def __init__(self, connect: str, log: str | None = None):
+
+class Vehicle:
+    """One vehicle over one link.  ``connect`` waits for its heartbeat (autopilot component).  With
+    ``signing_key`` every message is signed and only correctly signed ones are read."""
+
+    def __init__(self, connect: str, log: str | None = None, signing_key: bytes | None = None):
         check_connect(connect)
         try:
             self.conn = mavutil.mavlink_connection(connect, source_system=GCS_SYSID,
                                                    source_component=GCS_COMPID, autoreconnect=False)
         except OSError as exc:
             raise ConnectError(f"cannot open {connect}: {exc}") from None
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         # a .tlog of what the vehicle sent (MAVExplorer, mavlogdump, mars-gcs plot); written here because
         # pymavlink's UDP connection bypasses its own logfile hook
         self._log = open(log, "wb") if log else None
