@@ -207,6 +207,7 @@ def test_records_carry_the_code_fingerprint_and_resume_refuses_other_code(tmp_pa
     assert len(code_fingerprint()) == 16 and code_fingerprint() != "0123abcd"
     with pytest.raises(CampaignError, match=r"4 finished run\(s\) were made by other code .*0123abcd"):
         run_campaign(camp, out, workers=1, progress=False, plots=False, job_fn=standin.instant)
+    assert json.loads((out / "campaign.json").read_text())["code"] == "0123abcd"  # refused: left as it was
     assert main([path, "--out", str(out), "--job", "sitl.campaign.standin:instant", "--json"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--accept-other-code" in err

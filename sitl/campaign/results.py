@@ -86,8 +86,12 @@ class ResultsDir:
         self.code = code or code_fingerprint()
         self.accept_other_code = accept_other_code
 
-    def prepare(self) -> None:
-        """Create the directory, or check that it holds this campaign (CampaignError if another one)."""
+    def prepare(self, check_runs: bool = False) -> dict[int, dict] | None:
+        """Create the directory, or check that it holds this campaign (CampaignError if another one), then
+        record the campaign and this code in campaign.json.  ``check_runs``: first read the finished runs
+        (:meth:`finished`, which refuses runs of other code) and return them, so a refused directory's
+        campaign.json still names the code its runs were made with."""
+        done = None
         meta = self.root / "campaign.json"
         try:
             self.runs_dir.mkdir(parents=True, exist_ok=True)
@@ -99,11 +103,14 @@ class ResultsDir:
                 if old.get("fingerprint") != self.fp:
                     raise CampaignError(f"{self.root} holds the results of a different campaign "
                                         f"({old.get('source', '?')}); use another --out")
+            if check_runs:
+                done = self.finished()
             body = {"fingerprint": self.fp, "code": self.code, "source": self.campaign.source,
                     **self.campaign.canonical()}
             atomic_write(meta, (json.dumps(body, indent=2) + "\n").encode())
         except OSError as exc:
             raise CampaignError(f"cannot use the results directory {self.root}: {exc}") from None
+        return done
 
     def _path(self, index: int, ext: str) -> Path:
         return self.runs_dir / f"{index:04d}.{ext}"

@@ -98,9 +98,9 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
             raise CampaignError(f"run index {i} is outside the campaign's {campaign.runs} runs")
     code = code or fingerprint_of(source_root())  # now: the sources this campaign's workers will import
     store = ResultsDir(out_dir, campaign, code=code, accept_other_code=accept_other_code)
-    store.prepare()
+    finished = store.prepare(check_runs=True)
     want = set(wanted) if indices is not None else None
-    done = {i: r for i, r in store.finished().items() if want is None or i in want}
+    done = {i: r for i, r in finished.items() if want is None or i in want}
     resumed = len(done)
     todo = (i for i in wanted if i not in done)
     bar = Progress(len(wanted), len(done), sum(is_failure(r) for r in done.values()), enabled=progress,
