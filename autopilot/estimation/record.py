@@ -23,6 +23,9 @@ Schema of the saved ``.npz`` (``FilterRecord.save``; ``load_record`` reads it ba
   sqrt of the diagonal of S), NaN beyond ``fu_dim``.
 - Resets: ``rs_t_us``, ``rs_src`` (source index), ``rs_kind`` (0 height to the rangefinder, 1 velocity to
   rest on the ground, 2 velocity and height after a lockout).
+- Optional (``save(extra=...)``; ``sitl.scenarios run`` writes them): ``truth_t`` (n,) s and ``truth_state``
+  (n, 13: position NED, quaternion, body velocity, body rates of the centre of mass) at the control steps,
+  one per ``output`` row.
 - States (every ``state_every`` filter steps, 100 Hz / state_every): ``st_t_us`` (time of the delayed filter
   state), ``st_x`` (n, 16 nominal state of the IMU point: p, v, q, gyro bias, accel bias), ``st_P`` (n, 15, 15).
 """
@@ -125,9 +128,11 @@ class FilterRecord:
             "st_P": np.array(self.st_P).reshape(-1, 15, 15),
         }
 
-    def save(self, path) -> Path:
+    def save(self, path, extra: dict | None = None) -> Path:
+        """Write the ``.npz``; ``extra``: more arrays (e.g. ``truth_t`` (n,) s and ``truth_state`` (n, 13+)
+        of the plant at the control steps the outputs were taken at, which replay judges estimates with)."""
         path = Path(path)
-        np.savez_compressed(path, **self.arrays())
+        np.savez_compressed(path, **self.arrays(), **(extra or {}))
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
 

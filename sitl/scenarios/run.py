@@ -254,7 +254,8 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
             extra["innovation_rejects"] = innovation_rejects(estimator)
             extra.update(nav_figures(log, nav_rec, estimator))
             if log_path:
-                extra["nav_record"] = str(nav_rec.save(nav_record_path(log_path)))
+                extra["nav_record"] = str(nav_rec.save(nav_record_path(log_path), {
+                    "truth_t": log.t, "truth_state": log.state[:, 0:13]}))
             tc = estimator.status.time_checks
             if tc.fault:       # (only then: the lockstep shell's JSON is the same key for key otherwise)
                 extra["camera_time_fault"] = {"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
