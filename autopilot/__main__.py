@@ -53,7 +53,7 @@ CHECK_LAND_GRACE_S = 20.0
 FEEDBACK_NAMES = {"ekf": "ekf feedback (the navigation filter flies)",
                   "truth": "truth feedback (analysis option: the controllers fly the simulator's true state, "
                            "not the estimator)"}
-STARTUP_TIMEOUT_S = 300.0                # the start-up wait (both processes): a cold compile on a loaded machine
+STARTUP_TIMEOUT_S = 600.0                # the start-up wait (both processes): a cold compile on a loaded machine
 
 
 class AutopilotError(RuntimeError):

@@ -82,7 +82,7 @@ MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (
 SIM_SYSID, SIM_COMPID = 1, 200          # as Gazebo's plugin
 TRUTH_LOG_EVERY = 10                    # the record keeps the truth (ODOMETRY) every 10th tick: 50 Hz
 HSQ_DEFAULT_US = 20_000                 # HIL_STATE_QUATERNION at SET_MESSAGE_INTERVAL's "default rate": 50 Hz
-STARTUP_TIMEOUT_S = 300.0               # the start-up wait: a cold compile of the autopilot on a loaded machine
+STARTUP_TIMEOUT_S = 600.0               # the start-up wait: a cold compile of the autopilot on a loaded machine
 STEP_WAIT_S = 0.01                      # PX4 peer: wall s a tick waits for its answer, then holds (Gazebo's 10 ms)
 
 

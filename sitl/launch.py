@@ -51,7 +51,8 @@ from .cliargs import ArgumentParser
 from .hil import BASE_PORT, add_flags, config_from_args
 
 GCS_BASE_PORT = 14550
-STARTUP_TIMEOUT_S = 300.0          # wall s each process waits for the other at start-up (their warm-ups)
+STARTUP_TIMEOUT_S = 600.0          # wall s each process waits for the other at start-up (their warm-ups; measured
+                                   # 219 s from empty caches on this 2-core machine at load 11, two busy loops)
 FEEDBACK_SUMMARY = {"ekf": "feedback ekf (the navigation filter flies)",
                     "truth": "feedback truth (ANALYSIS OPTION: the controllers fly the simulator's true state, "
                              "not the vehicle's estimator)"}

@@ -41,7 +41,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
             proc.wait()
 
 
-STARTUP_TIMEOUT_S = 300.0       # = sitl.launch.STARTUP_TIMEOUT_S (not imported: keeps the demo's start light)
+STARTUP_TIMEOUT_S = 600.0       # = sitl.launch.STARTUP_TIMEOUT_S (not imported: keeps the demo's start light)
 READY_MARGIN_S = 30.0           # the launcher's own start before its processes' start-up wait
 
 
