@@ -120,3 +120,17 @@ def run_in_group(args: list[str], timeout: float, **kw) -> tuple[subprocess.Comp
             proc.communicate(timeout=10)
         left = reap_group(proc.pid)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), left
+
+
+def run_many(cmds: list[list[str]], timeout: float, workers: int | None = None,
+             **kw) -> list[subprocess.CompletedProcess]:
+    """``subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)`` for every command,
+    ``workers`` at a time (default: one per core), results in the order of ``cmds``.  For independent
+    command-line checks: the test process alone would leave the other core idle while each one runs."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(cmd):
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
+
+    with ThreadPoolExecutor(workers or max(1, os.cpu_count() or 1)) as pool:
+        return list(pool.map(one, cmds))

@@ -5,21 +5,21 @@ The rate PID's derivative acts on the measured body rate (``alpha = PI_R(w_d - w
 in ``design/loops.py``).  The test flies the nonlinear plant in hover with a non-zero ``rate_rp.kd``, injects a
 multisine on the lateral cyclic (the ``roll`` loop break of the margins tool, plant input theta_lc, every
 other loop closed) and measures the loop transfer L = -c1/theta_lc at each injected frequency; from it the
-crossover frequency and the phase there.  Both are compared with ``margins_report`` on the 13-state
+crossover frequency and the phase there.  Both are compared with the margins tool's roll-loop entry
+(``loop_report``, the numbers of ``margins_report``'s ``loops["roll"]``) on the 13-state
 (flapping) linearisation of the same plant, the model that matches it.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
 
 from autopilot.control.allocation import Allocator
 from autopilot.control.base import Setpoint, VehicleState, make_controller
-from autopilot.control.design.analysis import margins_report
+from autopilot.control.design.analysis import loop_report
 from autopilot.control.design.loops import loop_transfer, plant_system
 from autopilot.control.gains import override_gains
 from autopilot.control.tuning_defaults import default_gains
@@ -86,10 +86,9 @@ def setup():
     truth_model = HoverModel.from_dict(linearize(v, e, flapping=True).to_dict(), "ingenuity")
     base = default_gains("nonlinear")
     gains = override_gains(base, [f"rate_rp.kd={KD}", f"rate_rp.tau_d={TAU_D}"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        rep = margins_report(design, "nonlinear", gains=gains, analysed=truth_model)
-    return design, truth_model, base, gains, rep["loops"]["roll"]
+    # the margins tool's roll-loop entry (``margins_report(...)["loops"]["roll"]``, without the multiloop part)
+    roll = loop_report(design, "nonlinear", "roll", gains=gains, analysed=truth_model)
+    return design, truth_model, base, gains, roll
 
 
 def test_rate_derivative_flies_and_matches_the_margins_tool(setup):
@@ -146,9 +145,7 @@ def test_baseline_attitude_integral_flies_as_the_margins_tool_models(setup):
     design, truth_model = setup[0], setup[1]
     base = default_gains("baseline")
     gains = override_gains(base, ["roll.ki=40"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        roll = margins_report(design, "baseline", gains=gains, analysed=truth_model)["loops"]["roll"]
+    roll = loop_report(design, "baseline", "roll", gains=gains, analysed=truth_model)
     wc_pred = roll["crossover_rad_s"]
     w = W0 * np.arange(math.floor(0.8 * wc_pred / W0), math.ceil(1.25 * wc_pred / W0) + 1)
     L = flight_loop_response(gains, w, controller="baseline")

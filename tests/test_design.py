@@ -1,15 +1,15 @@
 """Tuning and robustness analysis: the margins the issue asks for, on the design model and with flapping."""
 
 import json
-import subprocess
 import sys
 
 import control
 import numpy as np
 import pytest
+from proc_helpers import run_many
 
 from autopilot.control.design import tuning as T
-from autopilot.control.design.analysis import margins_report
+from autopilot.control.design.analysis import loop_report, margins_report
 from autopilot.control.design.loops import closed_loop_poles
 from autopilot.control.gains import override_gains
 from autopilot.control.tuning_defaults import baseline_gains, nonlinear_gains
@@ -18,26 +18,58 @@ from autopilot.hover_model import HoverModel
 LOOPS = ("heave", "yaw", "roll", "pitch", "north", "east")
 
 
-def _flapping_model(tmp_path_factory):
+def _flapping_file(tmp_path_factory):
     from sitl import params
     from sitl.analysis.linearize import linearize
 
     v, e = params.load("ingenuity")
     path = tmp_path_factory.mktemp("flap") / "flap.json"
     linearize(v, e, flapping=True).save(path)
-    return HoverModel.load("ingenuity", path)
+    return path
 
 
 @pytest.fixture(scope="module")
-def flapping(tmp_path_factory):
-    return _flapping_model(tmp_path_factory)
+def flapping_file(tmp_path_factory):
+    """The plant's 13-state (flapping) linearisation, fresh, as a model file."""
+    return _flapping_file(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def flapping(flapping_file):
+    return HoverModel.load("ingenuity", flapping_file)
+
+
+MARGINS = [sys.executable, "-m", "autopilot.control.design", "margins"]
+
+
+@pytest.fixture(scope="module")
+def margins_runs(flapping_file, tmp_path_factory):
+    """``python -m autopilot.control.design margins --controller C [--model FLAP] --json`` for both controllers,
+    on the design model and on the fresh 13-state linearisation (the baseline on the design model with
+    ``--plot``), and a run with an unknown controller: run once, side by side (a report costs seconds, the
+    multiloop disk margin), read by the requirements test, the CLI test and the phase-margin test."""
+    plots = tmp_path_factory.mktemp("nichols")
+    cases = [(c, f) for c in ("baseline", "nonlinear") for f in (False, True)]
+    cmds = [[*MARGINS, "--controller", c, "--json", *(["--model", str(flapping_file)] if f else []),
+             *(["--plot", str(plots)] if (c, f) == ("baseline", False) else [])] for c, f in cases]
+    runs = run_many([*cmds, [*MARGINS, "--controller", "lqr"]], timeout=600)
+    return dict(zip(cases, runs, strict=False)), runs[-1], plots
+
+
+@pytest.fixture(scope="module")
+def reports(margins_runs):
+    """{(controller, with_flapping): margins report}: the JSON of the CLI runs."""
+    out = {}
+    for key, p in margins_runs[0].items():
+        assert p.returncode == 0, (key, p.stderr)
+        out[key] = json.loads(p.stdout)
+    return out
 
 
 @pytest.mark.parametrize("controller", ["baseline", "nonlinear"])
 @pytest.mark.parametrize("with_flapping", [False, True])
-def test_margins_meet_requirements(controller, with_flapping, flapping):
-    m = HoverModel.load("ingenuity")
-    rep = margins_report(m, controller, analysed=flapping if with_flapping else None)
+def test_margins_meet_requirements(controller, with_flapping, reports):
+    rep = reports[controller, with_flapping]
     assert rep["closed_loop_stable"]
     for loop in LOOPS:
         r = rep["loops"][loop]
@@ -104,7 +136,7 @@ def test_the_design_model_sets_the_rate_gain():
         != on13
 
 
-def test_pi_phase_margin_target_is_honoured():
+def test_pi_phase_margin_target_is_honoured(flapping, reports):
     m, d = HoverModel.load(), HoverModel.load(flapping=True)
     G = T.actuator_tf(m) * T.rate_channel(m, d, "p")
     pis = {pm: T.tune_pi(G, 12.0, pm) for pm in (20.0, 60.0, 75.0)}
@@ -118,8 +150,9 @@ def test_pi_phase_margin_target_is_honoured():
     spec = dict(T.NONLINEAR_SPEC, rate_rp=(12.0, 45.0))
     g45 = T.tune_nonlinear(m, spec, design=d)
     assert g45.rate_rp != nonlinear_gains().rate_rp
-    pm45 = margins_report(m, "nonlinear", gains=g45, analysed=d)["loops"]["roll"]["phase_margin_deg"]
-    pm75 = margins_report(m, "nonlinear", analysed=d)["loops"]["roll"]["phase_margin_deg"]
+    # (on the fresh 13-state linearisation, which the shipped design model d matches: test_shipped_model)
+    pm45 = loop_report(m, "nonlinear", "roll", gains=g45, analysed=flapping)["phase_margin_deg"]
+    pm75 = reports["nonlinear", True]["loops"]["roll"]["phase_margin_deg"]
     assert pm45 < pm75 - 5.0, (pm45, pm75)
     # a target a PI cannot reach (it would need phase lead) is refused with the reachable range
     with pytest.raises(ValueError, match="reachable"):
@@ -135,17 +168,23 @@ def test_a_destabilising_gain_is_reported_unstable():
     assert not rep["loops"]["roll"]["closed_loop_stable"]
 
 
-def test_margins_cli_json_and_nichols(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "autopilot.control.design", "margins", "--controller", "baseline",
-                        "--plot", str(tmp_path), "--json"], capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr
-    d = json.loads(p.stdout)
+def test_one_loop_report_is_the_reports_entry(flapping, reports):
+    """``loop_report`` (in process, what the flight-vs-tool tests use, without the multiloop part) gives the
+    report's own numbers (the CLI's), loop for loop."""
+    m = HoverModel.load("ingenuity")
+    for controller in ("nonlinear", "baseline"):
+        for loop in ("roll", "heave"):
+            assert loop_report(m, controller, loop, analysed=flapping) == reports[controller, True]["loops"][loop]
+    assert loop_report(m, "baseline", "yaw") == reports["baseline", False]["loops"]["yaw"]
+
+
+def test_margins_cli_json_and_nichols(margins_runs, reports):
+    _, bad, plots = margins_runs
+    d = reports["baseline", False]
     assert set(d["loops"]) == set(LOOPS)
     for r in d["loops"].values():
         assert set(r) >= {"crossover_rad_s", "gain_margin_db", "phase_margin_deg", "disk_gain_margin_db",
                           "disk_phase_margin_deg"}
     assert set(d["multiloop"]) >= {"disk_gain_margin_db", "disk_phase_margin_deg"}
-    assert (tmp_path / "nichols_baseline.png").read_bytes()[:4] == b"\x89PNG"
-    bad = subprocess.run([sys.executable, "-m", "autopilot.control.design", "margins", "--controller", "lqr"],
-                         capture_output=True, text=True, timeout=60)
+    assert (plots / "nichols_baseline.png").read_bytes()[:4] == b"\x89PNG"
     assert bad.returncode == 2 and "unknown controller" in bad.stderr and "Traceback" not in bad.stderr

@@ -53,6 +53,30 @@ def margins_report(model: HoverModel, controller: str, gains=None, plot_dir=None
         return _margins_report(model, controller, gains, plot_dir, analysed)
 
 
+def loop_report(model: HoverModel, controller: str, loop: str, gains=None,
+                analysed: HoverModel | None = None) -> dict:
+    """One loop's entry of ``margins_report`` (``report["loops"][loop]``, the same numbers) without the rest:
+    the multiloop disk margin, which costs most of the report, is not computed."""
+    gains = gains_for(model, controller) if gains is None else gains
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        entry, _ = _loop_entry(model, controller, gains, loop, plant_system(analysed or model))
+    return json_safe(entry)
+
+
+def _loop_entry(model, controller, gains, name, plant) -> tuple[dict, object]:
+    """(margins of the loop broken at ``name``, every other loop closed; its loop transfer)."""
+    L = loop_transfer(model, controller, gains, name, plant=plant)
+    m = loop_margins(L, OMEGA)
+    entry = {k: m[k] for k in KEYS}
+    entry["closed_loop_stable"] = m["closed_loop_stable"]
+    up, down = gain_margins(L, OMEGA)
+    entry["gain_margin_upper_db"] = up
+    entry["gain_margin_lower_db"] = down
+    entry["gain_margin_db"] = min(up, down) if m["closed_loop_stable"] else 0.0
+    return entry, L
+
+
 def _margins_report(model, controller, gains, plot_dir, analysed) -> dict:
     gains = gains_for(model, controller) if gains is None else gains
     pm = analysed or model
@@ -60,15 +84,7 @@ def _margins_report(model, controller, gains, plot_dir, analysed) -> dict:
     loops = {}
     Ls = {}
     for name in BREAKS:
-        L = loop_transfer(model, controller, gains, name, plant=plant)
-        Ls[name] = L
-        m = loop_margins(L, OMEGA)
-        loops[name] = {k: m[k] for k in KEYS}
-        loops[name]["closed_loop_stable"] = m["closed_loop_stable"]
-        up, down = gain_margins(L, OMEGA)
-        loops[name]["gain_margin_upper_db"] = up
-        loops[name]["gain_margin_lower_db"] = down
-        loops[name]["gain_margin_db"] = min(up, down) if m["closed_loop_stable"] else 0.0
+        loops[name], Ls[name] = _loop_entry(model, controller, gains, name, plant)
     Lm = mimo_input_loop(model, controller, gains, plant=plant)
     mm = multiloop_disk_margins(Lm, OMEGA)
     poles = closed_loop_poles(model, controller, gains, plant=plant)
