@@ -339,7 +339,15 @@ def missing_truth(t_us: int) -> str:
 
 
 def _sigterm(_signo, _frame):
+    """SIGINT/SIGTERM: stop once; the signals that follow (mars-sitl's SIGTERM after the Ctrl-C the whole
+    process group got) are ignored from this instant, so closing the link and saving the record finish."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _swallow)      # not SIG_IGN: a signal already pending would print a race warning
     raise KeyboardInterrupt
+
+
+def _swallow(_signo, _frame):
+    pass
 
 
 def _parse_home(text: str) -> tuple:
@@ -422,6 +430,7 @@ def main(argv=None) -> int:
 
             Trajectory.load(args.trajectory)
         signal.signal(signal.SIGTERM, _sigterm)
+        signal.signal(signal.SIGINT, _sigterm)
         return run(args)
     except (AutopilotError, ControllerError, GainError, HoverModelError, TrajectoryError, AddressError,
             ParamFileError, OSError) as exc:

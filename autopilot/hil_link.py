@@ -70,6 +70,10 @@ def build_core(model, controller, guidance, feedback: str = "truth", ekf_params=
     return FlightCore(model, controller, guidance, feedback=feedback, estimator=estimator)
 
 
+def _swallow(_signo, _frame):
+    pass
+
+
 def _configure(sock: socket.socket) -> None:
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -154,7 +158,7 @@ class HilLink:
             return
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, signal.SIG_IGN)
+                signal.signal(sig, _swallow)    # not SIG_IGN: a pending signal would print a race warning
         if announce:
             try:
                 M.add_heartbeat(self.writer, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_POWEROFF)

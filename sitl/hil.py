@@ -643,15 +643,23 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
 
 
 def _sigterm(_signo, _frame):
+    """SIGINT/SIGTERM: stop the run once; the signals that follow (mars-sitl's SIGTERM after the Ctrl-C the
+    whole process group got) are ignored from this instant, so the cleanup is never cut short."""
+    _ignore_stop_signals()
     raise KeyboardInterrupt
+
+
+def _swallow(_signo, _frame):
+    pass
 
 
 def _ignore_stop_signals() -> None:
     """Ignore SIGINT/SIGTERM from now on (the run is ending: the record is flushed and the summary printed
-    whatever else arrives; mars-sitl sends SIGTERM after the Ctrl-C both processes got)."""
+    whatever else arrives; mars-sitl sends SIGTERM after the Ctrl-C both processes got).  A handler that does
+    nothing rather than SIG_IGN: a signal already pending would otherwise print "ignored due to race condition"."""
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
+            signal.signal(sig, _swallow)
 
 
 def add_flags(ap) -> None:
@@ -725,6 +733,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGINT, _sigterm)
     try:
         return run(cfg, built=built)
     except SitlError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import signal
 import socket
 import subprocess
 import sys
@@ -518,6 +519,93 @@ def test_sitl_reports_a_vanished_autopilot_and_counts_garbage():
         if s is not None:
             s.close()
         _kill(sim)
+
+
+def _connect(port, proc, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        s = socket.socket()
+        try:
+            s.connect(("127.0.0.1", port))
+            return s
+        except OSError:
+            s.close()
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.05)
+
+
+def _double_signal(proc) -> None:
+    """Ctrl-C to the process group, then the launcher's SIGTERM, back to back."""
+    os.kill(proc.pid, signal.SIGINT)
+    os.kill(proc.pid, signal.SIGTERM)
+
+
+def _one_quiet_line(err: str, who: str) -> None:
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "race condition" not in err, err
+    assert sum(line.startswith(f"{who}: interrupted") for line in err.splitlines()) == 1, err
+
+
+def test_sitl_ctrl_c_then_sigterm_mid_flight_one_line_and_a_complete_record(tmp_path):
+    """The sitl stops once (exit 130), prints its one summary line and no traceback, and its flight record is
+    whole (every tlog record parses) when Ctrl-C and then mars-sitl's SIGTERM arrive mid-flight."""
+    inst = free_instance()
+    sim = _spawn(["-m", "sitl.hil", "--instance", str(inst), "--speedup", "0", "--log", str(tmp_path),
+                  "--accept-timeout", "120"])
+    s = None
+    try:
+        s = _connect(4560 + inst, sim)
+        s.settimeout(20)
+        w, p = M.Writer(1, 1), M.Parser()
+        M.add_heartbeat(w, M.MAV_TYPE_COAXIAL, M.MAV_AUTOPILOT_GENERIC, 0, M.MAV_STATE_ACTIVE)
+        s.sendall(w.take())
+        ticks = 0
+        while True:                              # answer every tick until the sitl closes
+            data = s.recv(65536)
+            if not data:
+                break
+            for f in p.feed(data):
+                if f.msgid == M.HIL_SENSOR.msgid:
+                    M.add_actuator_controls(w, M.decode_hil_sensor(f.payload)[2], [0.0] * 16, False)
+                    ticks += 1
+                    if ticks == 300:
+                        _double_signal(sim)
+            try:
+                s.sendall(w.take())
+            except OSError:
+                break
+        _o, err = sim.communicate(timeout=EXIT_S + 5)
+        assert sim.returncode == 130, err
+        _one_quiet_line(err, "sitl")
+        tp = M.Parser()
+        frames = tp.feed((tmp_path / "flight.tlog").read_bytes())    # the 8-byte stamps count as garbage
+        assert tp.pending() == 0 and sum(f.msgid == M.HIL_SENSOR.msgid for f in frames) >= 300
+    finally:
+        if s is not None:
+            s.close()
+        _kill(sim)
+        release_instance(inst)
+
+
+@pytest.mark.slow
+def test_autopilot_ctrl_c_then_sigterm_mid_flight_one_line():
+    """The same for the autopilot: exit 130, one summary line, no traceback (the close and the record finish)."""
+    inst = free_instance()
+    ap = _spawn(["-m", "autopilot", "--instance", str(inst), "--connect-timeout", "120"])
+    conn = None
+    try:
+        conn, answers = _serve_ticks(4560 + inst, 300, timeout=120.0)
+        _double_signal(ap)
+        conn.settimeout(20)
+        while conn.recv(65536):                  # its POWEROFF heartbeat, then its close
+            pass
+        _o, err = ap.communicate(timeout=EXIT_S + 5)
+        assert ap.returncode == 130, err
+        _one_quiet_line(err, "autopilot")
+    finally:
+        if conn is not None:
+            conn.close()
+        _kill(ap)
+        release_instance(inst)
 
 
 @pytest.mark.slow
