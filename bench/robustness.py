@@ -100,9 +100,10 @@ def grid_cases() -> list[Case]:
     return [Case(d, rp, yaw) for d in DENSITIES for rp in INERTIA_SCALES for yaw in INERTIA_SCALES]
 
 
-def select(camp, which: str) -> list[int]:
-    """Run indices of the grid campaign ``camp`` that fly the cells of ``which`` (bench|grid|quick)."""
-    if which not in CASE_SETS:
+def select(camp, which) -> list[int]:
+    """Run indices of the grid campaign ``camp`` that fly the cells of ``which`` (bench|grid|rest|quick, or a
+    list of ``Case``: the tests fly a subset)."""
+    if isinstance(which, str) and which not in CASE_SETS:
         raise CampaignError(f"--cases must be one of {', '.join(CASE_SETS)}, got {which!r}")
     need = ("air_density", "inertia_xx", "inertia_yy", "inertia_zz")
     if camp.sampling != "grid" or sorted(camp.names) != sorted(need):
@@ -115,7 +116,9 @@ def select(camp, which: str) -> list[int]:
         if sorted(camp.sets(v)) != sorted([*(f"{k}={x!r}" for k, x in camp.fixed), *c.sets(camp.vehicle)]):
             raise CampaignError(f"{camp.source}: not the robustness grid (run {i} flies {v})")
         cells[c] = i
-    if which == "rest":
+    if not isinstance(which, str):
+        want = list(which)
+    elif which == "rest":
         want = [c for c in grid_cases() if c not in set(full_cases())]
     else:
         want = {"bench": full_cases, "grid": grid_cases, "quick": quick_cases}[which]()
@@ -184,7 +187,7 @@ def target_failures(run: dict, scenario: str) -> list[str]:
 
 # --------------------------------------------------------------------------- the sweep
 
-def sweep(files=GRID_FILES, which: str = "bench", workers: int | None = 2, scheduler: str | None = None,
+def sweep(files=GRID_FILES, which="bench", workers: int | None = 2, scheduler: str | None = None,
           out: str | Path | None = None, progress: bool = False, plots: bool = False) -> dict[str, list[dict]]:
     """Fly the ``which`` cells of every grid file through the campaign engine; {scenario: runs in index
     order}, each run the campaign's ``{index, seed, values, metrics, stable, error}`` plus ``case``,

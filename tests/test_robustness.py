@@ -11,10 +11,14 @@ Why the sweep is meaningful (checked here from the trim, not assumed):
   acts only on the dynamics (the controller's tau_c = J_nominal alpha gives the wrong angular acceleration).
 
 The sweep is the shipped grid campaigns (``campaigns/robustness-grid*.toml``, 27 cells: density x roll/pitch
-inertia x yaw inertia) flown by ``bench/robustness.py`` through the campaign engine.  In CI: the 11 cells
-of the old fixed sweep, hover-steps and complex-gust, against the off-nominal targets (``rb.TARGETS``: the
-thesis's nominal figures, over the whole envelope) -- one module fixture, 22 runs on 2 workers; the other
-16 cells of each grid are ``slow``.
+inertia x yaw inertia) flown by ``bench/robustness.py`` through the campaign engine.  In CI: 6 of the 11
+cells of the old fixed sweep (``CI_CELLS``), hover-steps and complex-gust, against the off-nominal targets
+(``rb.TARGETS``: the thesis's nominal figures, over the whole envelope) -- one module fixture, 12 runs on 2
+workers; the other 5 bench cells and the other 16 cells of each grid are ``slow``.  The CI cells are the
+ones the figures hinge on (measured over the 11: settling and rms depend on the density, hardly on the
+inertia): the thin-air cells, where the 2 % settling (6.70 s of 8 s) and the rms error (0.102 m of 0.15 m)
+are worst; the dense-air, heavy cell, where the gust error is largest (0.242 m of 0.5 m); nominal; and the
+light and heavy inertias at nominal density, which the yaw and tilt comparisons need.
 """
 
 from __future__ import annotations
@@ -212,19 +216,41 @@ def _check_against_targets(results, cells):
         assert r["target_failures"] == [], (r["scenario"], r["case"].label, r["target_failures"])
 
 
+CI_CELLS = [rb.Case(0.0145, 0.8, 0.8), rb.Case(0.0145, 1.0, 1.0), rb.Case(0.0165, 0.8, 0.8),
+            rb.Case(0.0165, 1.0, 1.0), rb.Case(0.0165, 1.2, 1.2), rb.Case(0.0185, 1.2, 1.2)]
+
+
+def test_ci_cells_are_bench_cells_at_both_density_extremes():
+    assert set(CI_CELLS) < set(rb.full_cases()) and len(set(CI_CELLS)) == 6
+    assert {c.density for c in CI_CELLS} == {0.0145, 0.0165, 0.0185}
+    assert {c.scale_rp for c in CI_CELLS} == {0.8, 1.0, 1.2}
+
+
 @pytest.fixture(scope="module")
 def sweep():
-    """The 11 bench cells of both grids, nonlinear controller, through the campaign engine (2 workers)."""
-    return rb.sweep(which="bench", workers=2)
+    """The CI cells of both grids, nonlinear controller, through the campaign engine (2 workers)."""
+    return rb.sweep(which=CI_CELLS, workers=2)
 
 
 @pytest.mark.parametrize("scenario", ["hover-steps", "complex-gust"])
-def test_bench_cells_meet_the_off_nominal_targets(sweep, scenario):
+def test_ci_cells_meet_the_off_nominal_targets(sweep, scenario):
     results = sweep[scenario]
-    assert len(results) == 11 and {r["scenario"] for r in results} == {scenario}
-    _check_against_targets(results, rb.full_cases())
+    n_cells = len(CI_CELLS)
+    assert len(results) == n_cells and {r["scenario"] for r in results} == {scenario}
+    _check_against_targets(results, CI_CELLS)
     k, n, worst = rb.summary(results)
-    assert k == n == 11 and worst is not None
+    assert k == n == n_cells and worst is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["hover-steps", "complex-gust"])
+def test_other_bench_cells_meet_the_off_nominal_targets(scenario):
+    """The 5 cells of the old fixed sweep not flown in CI (the mixed inertia scales, ...)."""
+    files = [f for f in rb.GRID_FILES if load_campaign(f).scenario == scenario]
+    others = [c for c in rb.full_cases() if c not in set(CI_CELLS)]
+    results = rb.sweep(files, which=others, workers=2)[scenario]
+    assert len(results) == 5
+    _check_against_targets(results, others)
 
 
 def test_sweep_sees_the_density_and_inertia_errors(sweep):
@@ -239,7 +265,7 @@ def test_sweep_sees_the_density_and_inertia_errors(sweep):
     assert heavy["settling_time_s.yaw"] > light["settling_time_s.yaw"] + 0.3
     assert heavy["max_tilt_deg"] > light["max_tilt_deg"] + 0.3
     gust = {r["case"]: r["metrics"] for r in sweep["complex-gust"]}
-    assert len({m["rms_error_m"] for m in gust.values()}) == 11  # every cell flies a different plant
+    assert len({m["rms_error_m"] for m in gust.values()}) == len(CI_CELLS)  # every cell flies a different plant
 
 
 def test_bench_cli_prints_the_sweep_lines(sweep, tmp_path, capsys, monkeypatch):
@@ -247,7 +273,8 @@ def test_bench_cli_prints_the_sweep_lines(sweep, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(rb, "sweep", lambda *a, **k: sweep)
     assert rb.main(["--quiet"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[-3:-1] == ["robustness_stable 22/22", "robustness_targets 22/22"]
+    n = 2 * len(CI_CELLS)
+    assert out[-3:-1] == [f"robustness_stable {n}/{n}", f"robustness_targets {n}/{n}"]
     assert out[-1].startswith("robustness_worst_rms ") and "complex-gust" in out[-1]
     assert any(line.startswith("robustness_worst_settling_s ") for line in out)
 
