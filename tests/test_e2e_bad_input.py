@@ -170,7 +170,7 @@ def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
     with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:
         g.connect(60)
         assert g.param_set("WPNAV_SPEED", 1.5) == pytest.approx(1.5)
-        assert g.param_set("FENCE_ALT_MAX", 5000.0) == pytest.approx(25.0)        # out of range: refused
+        assert g.param_set("FENCE_ALT_MAX", 5000.0) == pytest.approx(30.0)        # out of range: refused
         assert g.param_set("GCS_TIMEOUT", 7.0) == pytest.approx(7.0)
         ack = g.command(mav.MAV_CMD_PREFLIGHT_STORAGE, 1)
         assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, g.texts()
@@ -178,7 +178,7 @@ def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
         assert ack is not None and ack.result == mav.MAV_RESULT_UNSUPPORTED
         log_dir = sitl.log_dir
     saved = (log_dir / "params.parm").read_text()
-    assert "WPNAV_SPEED,1.5\n" in saved and "GCS_TIMEOUT,7\n" in saved and "FENCE_ALT_MAX,25\n" in saved
+    assert "WPNAV_SPEED,1.5\n" in saved and "GCS_TIMEOUT,7\n" in saved and "FENCE_ALT_MAX,30\n" in saved
 
     with Sitl(tmp_path) as sitl, Gcs(sitl.port) as g:       # the same --log directory: the same file
         g.connect(60)
@@ -189,7 +189,7 @@ def test_parameters_survive_a_restart_and_a_corrupt_file_is_refused(tmp_path):
             m = g.recv(("PARAM_VALUE",), 3.0, cond=lambda m, n=name: m.param_id == n)
             assert m is not None, name
             got[name] = m.param_value
-        assert got == pytest.approx({"WPNAV_SPEED": 1.5, "GCS_TIMEOUT": 7.0, "FENCE_ALT_MAX": 25.0})
+        assert got == pytest.approx({"WPNAV_SPEED": 1.5, "GCS_TIMEOUT": 7.0, "FENCE_ALT_MAX": 30.0})
 
     (log_dir / "params.parm").write_text("WPNAV_SPEED,1.5\nWPNAV_SPEED oops\n")
     inst = lease_instance()

@@ -48,16 +48,18 @@ def test_bad_position_and_reposition_targets_are_refused_with_the_limit_named():
     cases = {
         (0.0, 0.0, 1.0): "at or below the ground",          # the z = +1 m
         (0.0, 0.0, -0.3): "at or below the ground",         # above home, but below NAV_MIN_CLEAR
-        (0.0, 0.0, -27.0): "FENCE_ALT_MAX",
+        (0.0, 0.0, -32.0): "FENCE_ALT_MAX",
         (600.0, 0.0, -3.0): "FENCE_RADIUS",
         (math.inf, 0.0, -3.0): "infinite",
         (1.0, -math.inf, -3.0): "infinite",
     }
     for ned, why in cases.items():
-        r = nav.set_position_target(ned, None, None)
-        assert r.code == 2 and why in r.text, (ned, r)
         r = nav.reposition(ned, None)
         assert r.code == 2 and why in r.text and r.text.startswith("Reposition:"), (ned, r)
+        if why == "at or below the ground":
+            continue             # a position target there is a landing (test_guided_examples), not a refusal
+        r = nav.set_position_target(ned, None, None)
+        assert r.code == 2 and why in r.text, (ned, r)
         r = nav.set_position_target(ned, (0.5, 0.0, 0.0), None)        # position + velocity: the same checks
         assert r.code == 2 and why in r.text, (ned, r)
     assert nav.set_position_target((1.0, 0.0, -3.0), None, math.inf).code == 2
@@ -70,6 +72,10 @@ def test_bad_position_and_reposition_targets_are_refused_with_the_limit_named():
     out = run(nav, t, t + 1.0, state(p=(0.0, 0.0, -3.0)))
     assert out.setpoint is not None and np.allclose(out.setpoint.position, (0.0, 0.0, -3.0), atol=1e-6)
     assert nav.armed and core.armed
+    # a ground target while flying: clamped to a landing there (announced), not refused
+    r = nav.set_position_target((0.0, 0.0, 1.0), None, None)
+    assert r.code == 0 and [k.kind for k in nav.tasks] == ["goto", "land"]
+    assert any("clamped to a landing" in s for s in texts(nav))
 
 
 def test_takeoff_height_and_speed_change_are_held_to_the_limits():
@@ -81,7 +87,8 @@ def test_takeoff_height_and_speed_change_are_held_to_the_limits():
         r = nav.takeoff(h)
         assert r.code == 2 and why in r.text, (h, r)
     assert not nav.tasks
-    assert nav.change_speed(6.0).code == 2 and "NAV_VEL_MAX_XY" in nav.change_speed(6.0).text
+    r = nav.change_speed(6.0)                                   # above the limit: flown at the limit
+    assert r.code == 0 and "NAV_VEL_MAX_XY" in r.text and nav.speed == P0.vel_max_xy
     assert nav.takeoff(math.nan).code == 0 and nav.tasks[0].target[2] == pytest.approx(-P0.takeoff_alt)
 
 
@@ -164,7 +171,8 @@ def test_on_the_ground_a_target_takes_off_a_ground_target_stays():
     assert nav.set_position_target((0.0, 0.0, 0.0), None, None).code == 0       # at home, on the ground
     assert nav.set_position_target(None, (0.0, 0.0, 0.0), None).code == 0
     assert not nav.tasks
-    assert nav.set_position_target((0.0, 0.0, 1.0), None, None).code == 2       # below the ground
+    assert nav.set_position_target((0.0, 0.0, 1.0), None, None).code == 0       # below the ground: stays
+    assert not nav.tasks
     r = nav.set_position_target(None, (1.0, 0.0, 0.0), None)
     assert r.code == 2 and "climb" in r.text
     assert nav.set_position_target((1.0, 0.0, -4.0), None, None).code == 0
@@ -191,26 +199,39 @@ def _stream(t0, t1, fn, rate=20.0):
     return [(t0 + k / rate, fn) for k in range(int(round((t1 - t0) * rate)))]
 
 
-def test_flight_below_ground_target_refused_then_a_descending_velocity_touches_down_and_disarms():
-    # the case: a 20 Hz stream of z = +1 m for 5 s -> refused, the vehicle keeps hovering;
-    # then a descending velocity stream -> slowed to LAND_SPEED near the ground, touchdown, disarm, no slide
+def test_flight_below_ground_target_stream_is_a_landing_there_no_slide():
+    # the case: a 20 Hz stream of z = +1 m while hovering at 2 m -> clamped to a landing where it is
+    # (announced once, the stream keeps the same landing): LAND_SPEED at touchdown, disarm, no slide
     below = _stream(7.0, 12.0, lambda nav: nav.set_position_target((0.0, 0.0, 1.0), None, None))
-    down = _stream(12.0, 22.0, lambda nav: nav.set_position_target(None, (0.5, 0.0, 0.8), None))
-    nav, sc, log = fly(GUIDED_2M + below + down, 22.0)
-    assert all(r.code == 2 and "at or below the ground" in r.text for t, r in sc.results if 7.0 <= t < 11.99)
-    x7, x12 = at(log, 7.0), at(log, 11.99)
-    assert abs(-x12[2] - 2.0) < 0.1 and np.linalg.norm(x12[:2] - x7[:2]) < 0.05
-    td = [t for t, e in sc.events if e.kind == "statustext" and "touchdown detected in GUIDED (velocity)" in e.text]
-    assert td and td[0] < 12.0 + 2.0 / 0.8 + 2.0, td                 # ~1.2 m at 0.8, the last metre at 0.5
+    nav, sc, log = fly(GUIDED_2M + below, 13.0)
+    assert all(r.code in (0, 1) for t, r in sc.results if t >= 7.0)            # accepted; after disarm: landed
+    assert len([s for s in sc.texts() if "clamped to a landing" in s]) == 1
+    td = [t for t, e in sc.events if e.kind == "statustext" and "touchdown detected" in e.text]
+    assert len(td) == 1 and td[0] < 7.0 + 1.0 / P0.land_speed_high + 1.8 / P0.land_speed + 1.0, td
     assert not nav.armed and not nav.core.armed and not nav.flying
-    assert any("as a landing" in s for s in sc.texts())
-    contact = log.t[np.argmax((log.t > 12.0) & (log.state[:, 2] > REST_Z - 0.02))]
+    _no_slide_touchdown(log, 7.0)
+
+
+def _no_slide_touchdown(log, t0):
+    contact = log.t[np.argmax((log.t > t0) & (log.state[:, 2] > REST_Z - 0.02))]
     i = log.t > contact
     assert np.ptp(log.state[i, 0]) < 0.05 and np.ptp(log.state[i, 1]) < 0.05      # no slide along the ground
     vz = np.gradient(log.state[:, 2], log.t)
-    j = (log.t > 12.0) & (log.state[:, 2] > -0.7) & (log.state[:, 2] < -0.4)
+    j = (log.t > t0) & (log.state[:, 2] > -0.7) & (log.state[:, 2] < -0.4)
     assert np.median(vz[j]) == pytest.approx(P0.land_speed, abs=0.06)             # the touchdown speed
     assert log.state[-1, 2] > -0.25                                               # on its legs
+
+
+def test_flight_a_descending_velocity_touches_down_and_disarms_without_sliding():
+    # a descending velocity stream with a horizontal part -> slowed to LAND_SPEED near the ground, the
+    # horizontal speed brought to zero, touchdown, disarm, no slide
+    down = _stream(7.0, 13.0, lambda nav: nav.set_position_target(None, (0.5, 0.0, 0.8), None))
+    nav, sc, log = fly(GUIDED_2M + down, 13.0)
+    td = [t for t, e in sc.events if e.kind == "statustext" and "touchdown detected in GUIDED (velocity)" in e.text]
+    assert td and td[0] < 7.0 + 2.0 / 0.8 + 2.0, td                 # ~1.2 m at 0.8, the last metre at 0.5
+    assert not nav.armed and not nav.core.armed and not nav.flying
+    assert any("as a landing" in s for s in sc.texts())
+    _no_slide_touchdown(log, 7.0)
 
 
 def test_flight_a_stopped_velocity_stream_holds_after_guid_timeout():
@@ -223,7 +244,8 @@ def test_flight_a_stopped_velocity_stream_holds_after_guid_timeout():
     stop = 1.5 * 1.875 / P0.brake_accel                                  # the stop profile's duration
     after = log.t > held[0] + stop + 3.0                                   # the position loop settled
     assert np.abs(vn[after]).max() < 0.03                                 # at rest
-    assert np.abs(log.state[after, 0] - nav.ref_p[0]).max() < 0.05        # holding where it stopped
+    # holding where it stopped (the start at GUID_ACCEL leaves the position loop ~8 cm behind, closing slowly)
+    assert np.abs(log.state[after, 0] - nav.ref_p[0]).max() < 0.1
     travelled = log.state[-1, 0] - at(log, 7.0)[0]
     assert travelled < 1.5 * (held[0] - 7.0) + 0.5 * 1.5 * stop + 0.3   # no coasting beyond the stop
     assert nav.armed and nav.mode == Mode.GUIDED

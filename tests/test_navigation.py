@@ -198,13 +198,19 @@ def test_result_codes_match_mavlink():
     (item(1, 16, param2=-1.0), 7, "radius"),
     (item(1, 19, param1=math.nan), 6, "time"),
     (item(1, 22, h=0.0), 12, "takeoff"),
-    (MissionItem(1, 2, 178, param2=25.0), 7, "speed"),
+    (MissionItem(1, 2, 178, param2=25.0), 0, ""),                    # above NAV_VEL_MAX_XY: clamped when flown
+    (MissionItem(1, 2, 178, param2=0.0), 7, "speed"),
+    (MissionItem(1, 2, 178, param2=-3.0), 7, "speed"),
+    (MissionItem(1, 2, 178, param2=-1.0), 0, ""),                    # -1: unchanged
     (MissionItem(1, 2, 178, param2=math.nan), 0, ""),
     (MissionItem(1, 2, 177, param1=1.5, param2=1), 6, "target"),
     (MissionItem(1, 2, 177, param1=0, param2=-2), 7, "repeat"),
     (MissionItem(1, 3, 21), 0, ""),
     (MissionItem(1, 2, 20), 0, ""),
     (MissionItem(1, 3, 5003, param1=50.0, mission_type=1), 0, ""),
+    (MissionItem(0, 0, 5003, param1=0.0, mission_type=1), 0, ""),     # radius 0 at 0, 0: MAVSDK's "no circle"
+    (MissionItem(0, 0, 5004, param1=-1.0, mission_type=1), 6, "radius"),
+    (MissionItem(0, 0, 5000, x=item(0, 16).x, y=item(0, 16).y, mission_type=1), 0, ""),   # FENCE_RETURN_POINT
     (MissionItem(1, 3, 16, mission_type=1, z=3.0), 3, "not a fence item"),
     (MissionItem(1, 3, 5100, mission_type=2, z=3.0), 0, ""),
     (MissionItem(1, 3, 16, mission_type=7, z=3.0), 5, "type 7"),
@@ -330,10 +336,12 @@ def test_guided_commands_need_flight_and_guided_mode():
     assert nav.set_position_target((1, 0, -3), None, None).code == 0   # on the ground: takes off for it
     assert [k.kind for k in nav.tasks] == ["takeoff", "seek"]
     nav.tasks.clear()
-    assert nav.takeoff(30.0).code == 2                                 # above the fence
+    assert nav.takeoff(31.0).code == 2                                 # above the fence
     assert nav.takeoff(math.nan).code == 0                             # NaN: TKOFF_ALT
     assert nav.tasks[0].target[2] == pytest.approx(-NavParams().takeoff_alt)
-    assert nav.change_speed(25.0).code == 2 and nav.change_speed(3.0).code == 0 and nav.speed == 3.0
+    assert nav.change_speed(25.0).code == 0 and nav.speed == NavParams().vel_max_xy      # clamped to the limit
+    assert nav.change_speed(0.0).code == 2 and nav.change_speed(-2.0).code == 2
+    assert nav.change_speed(3.0).code == 0 and nav.speed == 3.0
     assert nav.land().code == 0 and not core.armed                     # on the ground: land = disarm
 
 

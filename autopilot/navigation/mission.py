@@ -27,13 +27,15 @@ from ..vehicle_api import MissionItem, MissionResult
 NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
 NAV_DELAY = 93          # MAVSDK sends one after a MissionItem with loiter_time_s
 DO_JUMP, DO_CHANGE_SPEED = 177, 178
+FENCE_RETURN_POINT = 5000  # MAVProxy's `fence load` of a legacy point file sends it first: stored, not used
 FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT = 5001, 5002, 5003, 5004
 RALLY_POINT = 5100
 NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF, NAV_DELAY)
 MISSION_COMMANDS = NAV_COMMANDS + (DO_JUMP, DO_CHANGE_SPEED)
-FENCE_COMMANDS = (FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT)
+FENCE_COMMANDS = (FENCE_RETURN_POINT, FENCE_POLY_IN, FENCE_POLY_OUT, FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT)
 COMMAND_NAMES = {93: "NAV_DELAY", 16: "NAV_WAYPOINT", 19: "NAV_LOITER_TIME", 20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND",
-                 22: "NAV_TAKEOFF", 177: "DO_JUMP", 178: "DO_CHANGE_SPEED", 5001: "FENCE_POLYGON_INCLUSION",
+                 22: "NAV_TAKEOFF", 177: "DO_JUMP", 178: "DO_CHANGE_SPEED", 5000: "FENCE_RETURN_POINT",
+                 5001: "FENCE_POLYGON_INCLUSION",
                  5002: "FENCE_POLYGON_EXCLUSION", 5003: "FENCE_CIRCLE_INCLUSION", 5004: "FENCE_CIRCLE_EXCLUSION",
                  5100: "RALLY_POINT"}
 
@@ -48,7 +50,6 @@ ACCEPTED, ERROR, UNSUPPORTED_FRAME, UNSUPPORTED, INVALID = 0, 1, 2, 3, 5
 INVALID_PARAM1, INVALID_PARAM2, INVALID_PARAM4 = 6, 7, 9
 INVALID_PARAM5_X, INVALID_PARAM6_Y, INVALID_PARAM7, INVALID_SEQUENCE = 10, 11, 12, 13
 
-MAX_SPEED = 10.0          # m/s: DO_CHANGE_SPEED above this is refused (WPNAV_SPEED's range)
 
 
 def _name(cmd: int) -> str:
@@ -132,8 +133,9 @@ def validate_item(item: MissionItem, home: Home, params) -> MissionResult:
             return MissionResult(UNSUPPORTED, f"fence: {_name(cmd)} is not a fence item")
         if cmd in (FENCE_POLY_IN, FENCE_POLY_OUT) and not (_fin(item.param1) and item.param1 >= 3):
             return MissionResult(INVALID_PARAM1, f"{_name(cmd)}: vertex count {item.param1!r} < 3")
-        if cmd in (FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT) and not (_fin(item.param1) and item.param1 > 0):
-            return MissionResult(INVALID_PARAM1, f"{_name(cmd)}: radius {item.param1!r} m must be > 0")
+        if cmd in (FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT) and not (_fin(item.param1) and item.param1 >= 0):
+            return MissionResult(INVALID_PARAM1, f"{_name(cmd)}: radius {item.param1!r} m must be >= 0 "
+                                                 "(0: no circle)")
         if item.frame not in GLOBAL_FRAMES:
             return MissionResult(UNSUPPORTED_FRAME, f"{_name(cmd)}: frame {item.frame} unsupported (global)")
         return _check_position(item, home, params, False) or MissionResult(ACCEPTED)
@@ -172,12 +174,10 @@ def validate_item(item: MissionItem, home: Home, params) -> MissionResult:
             return MissionResult(INVALID_PARAM1, f"{name}: delay {item.param1!r} s must be a number >= 0 "
                                                  "(time-of-day delays are not supported)")
         return MissionResult(ACCEPTED)
-    if cmd == DO_CHANGE_SPEED:
+    if cmd == DO_CHANGE_SPEED:         # above the vehicle's limit: accepted, flown at the limit (speed_clamps)
         s = item.param2
-        top = min(MAX_SPEED, params.vel_max_xy)
-        if _fin(s) and s != -1 and not 0 < s <= top:
-            return MissionResult(INVALID_PARAM2, f"{name}: speed {s:g} m/s outside (0, {top:g}] "
-                                                 "(NAV_VEL_MAX_XY)")
+        if _fin(s) and s != -1 and s <= 0:
+            return MissionResult(INVALID_PARAM2, f"{name}: speed {s:g} m/s must be > 0 (-1: unchanged)")
         return MissionResult(ACCEPTED)
     # DO_JUMP
     if not (_fin(item.param1) and item.param1 >= 0 and item.param1 == int(item.param1)):
@@ -186,6 +186,18 @@ def validate_item(item: MissionItem, home: Home, params) -> MissionResult:
         return MissionResult(INVALID_PARAM2, f"{name}: repeat count {item.param2!r} must be a whole number "
                                              ">= -1 (-1 forever)")
     return MissionResult(ACCEPTED)
+
+
+def speed_limit(params) -> float:
+    """The fastest cruise speed flown (m/s): NAV_VEL_MAX_XY; a faster speed change is clamped to it."""
+    return float(params.vel_max_xy)
+
+
+def speed_clamps(items: list[MissionItem], params) -> list[tuple[int, float]]:
+    """(seq, speed) of the mission's DO_CHANGE_SPEED items above ``speed_limit`` (flown at the limit)."""
+    top = speed_limit(params)
+    return [(it.seq, float(it.param2)) for it in items
+            if it.mission_type == 0 and it.command == DO_CHANGE_SPEED and _fin(it.param2) and it.param2 > top]
 
 
 def validate_list(items: list[MissionItem], home: Home, params) -> MissionResult:
@@ -206,7 +218,12 @@ def validate_list(items: list[MissionItem], home: Home, params) -> MissionResult
 
 class Fence:
     """Inclusion/exclusion polygons and circles from fence items (NED from home), on top of FENCE_RADIUS and
-    FENCE_ALT_MAX.  ``breach(n, e)`` names the first zone violated, or ''."""
+    FENCE_ALT_MAX.  ``breach(n, e)`` names the first zone violated, or ''.
+
+    A circle of radius 0 is "no circle" (MAVSDK sends ``Circle(Point(0, 0), 0, INCLUSION)`` when a plan has
+    none): stored and downloaded back as sent, never enforced.  FENCE_RETURN_POINT (5000, sent first by
+    MAVProxy's ``fence load`` of a legacy point file) is stored and downloaded back but not used: a fence breach
+    acts by FENCE_ACTION (RTL returns home, LAND lands where it is), never by flying to the return point."""
 
     def __init__(self, items: list[MissionItem], home: Home):
         self.zones: list[tuple[str, bool, object]] = []   # (kind, inclusion, geometry)
@@ -214,8 +231,12 @@ class Fence:
         while i < len(items):
             it = items[i]
             n, e, _ = item_position(it, home, (0.0, 0.0))
+            if it.command == FENCE_RETURN_POINT:
+                i += 1
+                continue
             if it.command in (FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT):
-                self.zones.append(("circle", it.command == FENCE_CIRCLE_IN, (n, e, float(it.param1))))
+                if it.param1 > 0:          # radius 0: no circle
+                    self.zones.append(("circle", it.command == FENCE_CIRCLE_IN, (n, e, float(it.param1))))
                 i += 1
                 continue
             k = int(it.param1)

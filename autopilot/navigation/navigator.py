@@ -388,12 +388,20 @@ class Navigator:
         return Result(ACCEPTED)
 
     def change_speed(self, speed_mps: float) -> Result:
+        """DO_CHANGE_SPEED (and DO_REPOSITION's speed): the cruise speed from the next leg on.  Above the
+        vehicle's limit it is clamped to NAV_VEL_MAX_XY (accepted, announced); <= 0 is refused; NaN / -1: no
+        change."""
         if speed_mps is None or not math.isfinite(speed_mps) or speed_mps == -1:
             return Result(ACCEPTED)        # "no change"
-        top = min(M.MAX_SPEED, self.params.vel_max_xy)
-        if not 0 < speed_mps <= top:
-            return Result(DENIED, f"Speed {speed_mps:g} m/s outside (0, {top:g}] (NAV_VEL_MAX_XY)")
-        self.speed = float(speed_mps)      # from the next leg on
+        if speed_mps <= 0:
+            return Result(DENIED, f"Speed {speed_mps:g} m/s must be > 0 (-1: unchanged)")
+        top = M.speed_limit(self.params)
+        if speed_mps > top:
+            text = f"Speed {speed_mps:g} m/s above NAV_VEL_MAX_XY {top:g} m/s: clamped to {top:g} m/s"
+            self._say(text, SEV_NOTICE)
+            self.speed = top
+            return Result(ACCEPTED, text)
+        self.speed = float(speed_mps)
         return Result(ACCEPTED)
 
     def reposition(self, ned: tuple, yaw: float | None) -> Result:
@@ -412,6 +420,13 @@ class Navigator:
         home).  A mission replaced while AUTO flies it is flown from its start."""
         was_running = self.ex.running
         r = self.ex.store(items, mission_type)
+        if r.code == M.ACCEPTED and mission_type == 0:
+            fast = M.speed_clamps(self.ex.items, self.params)
+            if fast:           # once per upload
+                top = M.speed_limit(self.params)
+                self._say(f"Mission: DO_CHANGE_SPEED {max(v for _, v in fast):g} m/s above NAV_VEL_MAX_XY "
+                          f"{top:g} m/s: flown at {top:g} m/s (item{'s' if len(fast) > 1 else ''} "
+                          f"{', '.join(str(q) for q, _ in fast)})", SEV_NOTICE)
         if r.code != M.ACCEPTED or mission_type != 0 or not was_running:
             return r
         self.ex.running = False

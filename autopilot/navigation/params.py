@@ -59,6 +59,10 @@ class NavParams:
     brake_accel: float = _p(1.0, "m/s^2", 0.1, 3.0, "choice: BRAKE mode deceleration", "BRAKE_ACCEL")
     guided_timeout: float = _p(3.0, "s", 0.1, 60.0, "ArduCopter GUID_TIMEOUT: stop when velocity setpoints stop",
                                "GUID_TIMEOUT")
+    guided_accel: float = _p(1.5, "m/s^2", 0.1, 1.7, "choice: GUIDED velocity targets are followed at this "
+                             "acceleration (a 2 m/s reversal in 2.7 s; WPNAV_ACCEL's 0.5 took 8 s); ~22 deg of "
+                             "tilt on Mars, inside the controller's 25.8 deg limit (g tan 25.8 deg = 1.79 m/s^2)",
+                             "GUID_ACCEL")
     # --- the vehicle's limits (every GUIDED target, reposition, takeoff and speed change is held to them)
     vel_max_xy: float = _p(5.0, "m/s", 0.5, 10.0, "data: flight 6 cruised at 4 m/s; choice: 5 m/s keeps the "
                            "tilt margin of the Mars thrust (velocity targets clamped, speed changes refused above)",
@@ -115,7 +119,8 @@ class NavParams:
     fence_enable: float = _p(1.0, "bool", 0.0, 1.0, "choice", "FENCE_ENABLE", integer=True)
     fence_action: float = _p(2.0, "enum", 0.0, 3.0, "ArduCopter FENCE_ACTION RTL; " + _ACT, "FENCE_ACTION",
                              integer=True)
-    fence_alt_max: float = _p(25.0, "m", 1.0, 1000.0, "data: Ingenuity flew up to 24 m", "FENCE_ALT_MAX")
+    fence_alt_max: float = _p(30.0, "m", 1.0, 1000.0, "data: Ingenuity flew up to 24 m; choice: 30 m = "
+                              "NAV_ALT_MAX, the rangefinder-limited envelope", "FENCE_ALT_MAX")
     fence_radius: float = _p(500.0, "m", 5.0, 10000.0, "choice: from home", "FENCE_RADIUS")
     # --- battery (energy model: 6 Li-ion cells; usable flight charge sized for ~170 s of hover)
     batt_capacity: float = _p(770.0, "mAh", 50.0, 10000.0, "data: 6 cells, ~350 W hover, 90-170 s flights: "

@@ -139,21 +139,44 @@ class Chain:
 
 class VelocityTrack:
     """Integrates a commanded velocity with the acceleration limited (stepped once per control period):
-    GUIDED velocity setpoints and the landing descent.  ``target`` is set by the owner each step or once."""
+    GUIDED velocity setpoints and the landing descent.  ``target`` is set by the owner each step or once.
+    With ``jerk`` (m/s^3) the acceleration itself slews at that rate, toward min(acc, sqrt(2 jerk |dv|)) along
+    the velocity error, so it also falls to zero as the velocity arrives (no acceleration step for the attitude
+    loop to chase); without, the acceleration steps."""
 
-    def __init__(self, t0: float, p0: Vec, v0: Vec, acc: float):
+    def __init__(self, t0: float, p0: Vec, v0: Vec, acc: float, jerk: float | None = None):
         self.t = t0
         self.p = list(float(x) for x in p0)
         self.v = list(float(x) for x in v0)
         self.a = [0.0, 0.0, 0.0]
         self.acc = acc
+        self.jerk = jerk
         self.target = list(self.v)
         self.t_end = math.inf
         self.end = tuple(self.p)
 
+    def _jerk_step(self, dt: float) -> None:
+        dv = [self.target[i] - self.v[i] for i in range(3)]
+        n = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
+        j = self.jerk
+        mag = min(self.acc, math.sqrt(2.0 * j * n)) / n if n > 1e-9 else 0.0
+        da = [dv[i] * mag - self.a[i] for i in range(3)]
+        m = math.sqrt(da[0] * da[0] + da[1] * da[1] + da[2] * da[2])
+        k = 1.0 if m <= j * dt else j * dt / m
+        a = [self.a[i] + da[i] * k for i in range(3)]
+        if n <= 1e-9 or math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) * dt >= n:
+            a = [dv[i] / dt for i in range(3)] if n > 1e-9 else [0.0, 0.0, 0.0]    # arrives this step
+        for i in range(3):
+            self.p[i] += (self.v[i] + 0.5 * a[i] * dt) * dt
+            self.v[i] += a[i] * dt
+            self.a[i] = a[i]
+
     def at(self, t: float) -> Sample:
         dt = t - self.t
-        if dt > 0.0:
+        if dt > 0.0 and self.jerk is not None:
+            self.t = t
+            self._jerk_step(dt)
+        elif dt > 0.0:
             self.t = t
             dv = [self.target[i] - self.v[i] for i in range(3)]
             n = math.sqrt(dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])

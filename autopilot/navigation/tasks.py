@@ -20,6 +20,8 @@ from .touchdown import TOUCHDOWN_NEAR
 SEV_NOTICE, SEV_INFO = 5, 6
 LAND_CLAMP = 0.3           # m: the landing reference stops this far below the resting height
 TRACK_CAPTURE = 0.5        # m: a track target farther than this from the reference is first sought (speed-limited)
+GUIDED_JERK = 3.0          # m/s^3: a GUIDED velocity's acceleration slews at this (GUID_ACCEL in 0.5 s)
+CLIMB_VZ = 0.05            # m/s: a velocity target climbing faster than this "climbs" (takes off, takes over)
 
 
 @dataclass
@@ -37,6 +39,8 @@ class Task:
     ref: object = None
     reached_at: float | None = None
     t_msg: float = -math.inf        # s: the latest streamed target (velocity, track): GUID_TIMEOUT counts from it
+    tag: str = ""                   # why it was queued: "velocity" (a takeoff for a climbing velocity target),
+    #                                 "ground" (the landing a position target at or below the ground clamps to)
 
 
 def start(nav, task: Task, t: float) -> None:
@@ -68,7 +72,7 @@ def start(nav, task: Task, t: float) -> None:
         task.ref = VelocityTrack(t, nav.ref_p, nav.ref_v, P.wp_accel_z)
         nav.touchdown.reset()
     elif k == "velocity":
-        task.ref = VelocityTrack(t, nav.ref_p, nav.ref_v, P.wp_accel)
+        task.ref = VelocityTrack(t, nav.ref_p, nav.ref_v, P.guided_accel, GUIDED_JERK)
         task.ref.target = list(task.target)
     elif k == "seek":
         task.ref = Seek(t, nav.ref_p, nav.ref_v, task.target, nav.speed, P.wp_speed_up, P.wp_speed_dn,
@@ -202,11 +206,44 @@ def _step_takeoff(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint
     if _on_ground(nav, t, tf):
         nav._touchdown(f"{nav.mode.name} (takeoff)")
         return None, True
+    if task.tag == "velocity" and _climbing_velocity_next(nav, task):
+        return sp, True        # off the ground: the velocity target's own climb rate takes over, no stop
     if t >= task.ref.t_end and abs(e[2] - tg[2]) <= P.wp_alt_tol:
         if task.seq >= 0:
             nav._reached(task.seq, math.hypot(e[0] - tg[0], e[1] - tg[1]), abs(e[2] - tg[2]))
         return sp, True
     return sp, False
+
+
+def _climbing_velocity_next(nav, task: Task) -> bool:
+    """The task after this takeoff is a velocity target that climbs."""
+    q = nav.tasks
+    if len(q) < 2 or q[0] is not task or q[1].kind != "velocity" or q[1].target is None:
+        return False
+    return q[1].target[2] < -CLIMB_VZ
+
+
+def raise_takeoff(nav, task: Task, z: float) -> None:
+    """Take off to NED ``z`` instead (higher than planned).  Before lift-off the target changes.  Off the ground,
+    still accelerating or cruising up: the climb goes on (the same jerk-limited leg, only longer, so the reference
+    is unchanged up to where it would have slowed down); already slowing down: it stops at the planned height and
+    climbs on from there."""
+    task.target = (task.target[0], task.target[1], float(z))
+    old = task.ref
+    if not task.started or task.phase == "spinup" or old is None:
+        return
+    P = nav.params
+    t = nav.t
+    if isinstance(old, Leg):
+        new = Leg(old.t0, old.a, (old.a[0], old.a[1], float(z)), 1.0, P.takeoff_speed, P.wp_speed_dn,
+                  P.takeoff_accel)
+        (p0, v0, _), (p1, v1, _) = old.at(t), new.at(t)
+        if abs(p0[2] - p1[2]) < 1e-6 and abs(v0[2] - v1[2]) < 1e-6 and t < old.t_end - old.prof.ta:
+            task.ref = new
+            return
+    e = old.end
+    task.ref = Chain(old, Leg(old.t_end, e, (e[0], e[1], float(z)), 1.0, P.takeoff_speed, P.wp_speed_dn,
+                              P.takeoff_accel))
 
 
 def _step_land(nav, task: Task, t: float, tf: float | None) -> tuple[Setpoint | None, bool]:

@@ -29,13 +29,14 @@ import math
 
 from ...vehicle_api import Mode, Result
 from ..profile import YawMove
-from ..tasks import Task
+from ..tasks import CLIMB_VZ, Task, raise_takeoff
 from .base import ModeRules
 
 ACCEPTED, TEMP_REJECTED, DENIED = 0, 1, 2
 SEV_WARNING, SEV_NOTICE = 4, 5
-CLIMB_VZ = 0.05            # m/s: on the ground, a velocity target climbing faster than this takes off
 CLIMB_H = 1.0              # m above the resting height: the takeoff before a climbing velocity (or a low target)
+SAME_GROUND = 0.5          # m: a ground target this close (horizontally) to the landing in progress is the same one
+YAW_SAME = 1e-4            # rad: a streamed yaw this close to the one being turned to is the same target
 
 
 class GuidedMode(ModeRules):
@@ -104,9 +105,9 @@ def _announce_clamp(nav, hit: tuple) -> None:
 
 
 def target_from(nav, ned) -> tuple:
-    """A full NED target from a partial one: NaN / None components from the goto being flown, else the
-    reference."""
-    base = nav.tasks[0].target if nav.tasks and nav.tasks[0].kind == "goto" else nav.ref_p
+    """A full NED target from a partial one: NaN / None components from the goto (or takeoff) being flown,
+    else the reference."""
+    base = nav.tasks[0].target if nav.tasks and nav.tasks[0].kind in ("goto", "takeoff") else nav.ref_p
     return tuple(float(ned[i]) if ned[i] is not None and math.isfinite(ned[i]) else float(base[i])
                  for i in range(3))
 
@@ -148,23 +149,69 @@ def takeoff(nav, altitude_m: float) -> Result:
     return Result(ACCEPTED)
 
 
+def _takeoff_head(nav) -> Task | None:
+    return nav.tasks[0] if nav.tasks and nav.tasks[0].kind == "takeoff" else None
+
+
 def reposition(nav, ned: tuple, yaw: float | None) -> Result:
-    if not nav.flying or not nav.armed:
-        return Result(TEMP_REJECTED, "Reposition: not flying (take off first)")
+    """DO_REPOSITION, a goto, a guided mission item: fly to ``ned`` (NaN components: not given).  Flying, it is
+    flown now (from another mode: switched to GUIDED).  During a takeoff (any mode), or armed on the ground in
+    GUIDED, it is accepted too: the takeoff completes first -- to its own height, or to the target's if that is
+    higher -- then the vehicle flies to the target (announced)."""
+    if not nav.armed:
+        return Result(TEMP_REJECTED, "Reposition: not armed")
+    climb = _takeoff_head(nav)
+    on_ground = not nav.flying and climb is None
+    if on_ground and nav.mode != Mode.GUIDED:
+        return Result(TEMP_REJECTED, f"Reposition: on the ground in {nav.mode.name} (take off first, or select "
+                                     "GUIDED)")
     if _has_inf(ned, (yaw,)):
         return Result(DENIED, "Reposition: a coordinate is infinite (NaN means 'not given')")
     tgt = target_from(nav, ned)
+    if on_ground and not (ned[2] is not None and math.isfinite(ned[2])):
+        tgt = (tgt[0], tgt[1], -nav.params.takeoff_alt)       # no altitude given on the ground: TKOFF_ALT
     bad = check_position(nav, tgt)
     if bad:
         return Result(DENIED, f"Reposition: {bad}")
     yaw = yaw if yaw is not None and math.isfinite(yaw) else None
-    enter_guided_task(nav, Task("goto", tgt, yaw=yaw, radius=nav.params.wp_radius))
+    goto = Task("goto", tgt, yaw=yaw, radius=nav.params.wp_radius)
+    if climb is None and not on_ground:
+        enter_guided_task(nav, goto)
+        return Result(ACCEPTED)
+    if on_ground:
+        _take_off_for(nav, -tgt[2], say=False)
+        climb = nav.tasks[0]
+    elif nav.mode != Mode.GUIDED:            # e.g. AUTO's takeoff: GUIDED takes it over, it still completes
+        nav._enter(Mode.GUIDED)
+        nav.tasks.clear()
+        nav.tasks.append(climb)
+        climb.seq = -1
+    if tgt[2] < climb.target[2]:
+        raise_takeoff(nav, climb, tgt[2])
+    while len(nav.tasks) > 1:
+        nav.tasks.pop()
+    nav.tasks.append(goto)
+    nav._say(f"GUIDED: reposition after the takeoff (to {-climb.target[2]:.1f} m), then to "
+             f"N {tgt[0]:.1f} E {tgt[1]:.1f} m at {-tgt[2]:.1f} m", SEV_NOTICE)
     return Result(ACCEPTED)
 
 
 def _set_yaw(nav, yaw: float | None) -> None:
-    if yaw is not None:
-        nav._yaw_move = YawMove(nav.t, nav.ref_yaw, yaw, nav.params.yaw_rate)
+    """Turn to ``yaw`` (a streamed target repeats it: the turn in progress goes on, it is not started again)."""
+    if yaw is None:
+        return
+    aim = nav._yaw_move.end if nav._yaw_move is not None else nav.ref_yaw
+    if abs((yaw - aim + math.pi) % (2.0 * math.pi) - math.pi) < YAW_SAME:
+        return
+    nav._yaw_move = YawMove(nav.t, nav.ref_yaw, yaw, nav.params.yaw_rate)
+
+
+def _stream_yaw(nav, head: Task, yaw: float | None) -> None:
+    """A streamed target's yaw: turned to now if its task flies, else when it starts (after a takeoff)."""
+    if head.started:
+        _set_yaw(nav, yaw)
+    elif yaw is not None:
+        head.yaw = yaw
 
 
 def _queue(nav, task: Task) -> None:
@@ -186,12 +233,42 @@ def _follow(nav) -> Task | None:
     return nav.tasks[0]
 
 
-def _take_off_for(nav, height: float) -> None:
+def _take_off_for(nav, height: float, tag: str = "", say: bool = True) -> None:
     """Armed on the ground: a takeoff to ``height`` (at least CLIMB_H above the resting height) first."""
     h = max(height, -nav.ground_z + CLIMB_H)
     nav.tasks.clear()
-    nav.tasks.append(Task("takeoff", (nav.ref_p[0], nav.ref_p[1], -h)))
-    nav._say(f"GUIDED: taking off to {h:.1f} m for the target", SEV_NOTICE)
+    nav.tasks.append(Task("takeoff", (nav.ref_p[0], nav.ref_p[1], -h), tag=tag))
+    if say:
+        nav._say(f"GUIDED: taking off to {h:.1f} m for the target" if tag != "velocity" else
+                 f"GUIDED: taking off for the climbing velocity (at least {h:.1f} m, then the commanded climb)",
+                 SEV_NOTICE)
+
+
+def _land_at(nav, tgt: tuple, yaw: float | None) -> Result:
+    """A position target at or below the ground while flying: clamped to a landing at its horizontal position
+    (fly there at the current height, land, disarm), announced once; the same target again (a stream) keeps the
+    landing going.  During the spin-up (not yet off the ground) the takeoff is given up instead."""
+    climb = _takeoff_head(nav)
+    if climb is not None and not nav.flying:
+        nav.tasks.clear()
+        nav._say("GUIDED: target at or below the ground during the spin-up: takeoff cancelled, staying on the "
+                 "ground", SEV_NOTICE)
+        return Result(ACCEPTED, "takeoff cancelled: target on the ground")
+    n, e = tgt[0], tgt[1]
+    for task in nav.tasks:
+        if task.tag == "ground" and task.kind == "land" and math.hypot(task.target[0] - n, task.target[1] - e) \
+                <= SAME_GROUND:
+            return Result(ACCEPTED)        # the landing already under way
+    nav.tasks.clear()
+    nav.tasks.append(Task("goto", (n, e, nav.ref_p[2]), yaw=yaw, radius=nav.params.wp_radius, tag="ground"))
+    nav.tasks.append(Task("land", (n, e, tgt[2]), tag="ground"))
+    nav._say(f"GUIDED: target {-tgt[2]:.2f} m high is at or below the ground (lowest {lowest_height(nav):.2f} m, "
+             f"NAV_MIN_CLEAR): clamped to a landing at N {n:.1f} E {e:.1f} m", SEV_NOTICE)
+    return Result(ACCEPTED, "clamped to a landing")
+
+
+def _below_ground(nav, tgt) -> bool:
+    return -tgt[2] < lowest_height(nav)
 
 
 def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: float | None) -> Result:
@@ -204,13 +281,15 @@ def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: flo
     yaw = yaw if yaw is not None and math.isfinite(yaw) else None
     has_p = ned is not None and any(c is not None and math.isfinite(c) for c in ned)
     has_v = velocity is not None and all(c is not None and math.isfinite(c) for c in velocity)
-    on_ground = not nav.flying and not (nav.tasks and nav.tasks[0].kind == "takeoff")
+    on_ground = not nav.flying and _takeoff_head(nav) is None
     head = _follow(nav)
     tgt = None
     if has_p:
         tgt = target_from(nav, ned)
-        if on_ground and -tgt[2] < lowest_height(nav) and tgt[2] <= nav.params.min_clearance:
-            return Result(ACCEPTED)        # a target on the ground, landed: stay there
+        if _below_ground(nav, tgt):
+            if on_ground:
+                return Result(ACCEPTED)    # a target on (or below) the ground, landed: stay there
+            return _land_at(nav, tgt, yaw)     # flying: clamped to a landing there (the velocity is not flown)
         bad = check_position(nav, tgt)
         if bad:
             return Result(DENIED, f"Position target: {bad}")
@@ -222,7 +301,7 @@ def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: flo
             head.target = tgt              # streamed targets: retarget smoothly, whatever the velocity
             if head.started:
                 head.ref.set_target(tgt)
-            _set_yaw(nav, yaw)
+            _stream_yaw(nav, head, yaw)
             return Result(ACCEPTED)
         _queue(nav, Task("seek", tgt, yaw=yaw))
         return Result(ACCEPTED)
@@ -234,7 +313,7 @@ def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: flo
         if has_p:
             _take_off_for(nav, -tgt[2])
         elif vel[2] < -CLIMB_VZ:
-            _take_off_for(nav, 0.0)
+            _take_off_for(nav, 0.0, tag="velocity")
         elif any(vel):
             return Result(DENIED, "Position target: on the ground a velocity must climb (vz < 0) to take off")
         else:
@@ -248,7 +327,7 @@ def set_position_target(nav, ned: tuple | None, velocity: tuple | None, yaw: flo
             if head.started:
                 head.t_start = nav.t
                 head.ref.target = list(vel)
-            _set_yaw(nav, yaw)
+            _stream_yaw(nav, head, yaw)
             return Result(ACCEPTED)
         task = Task("velocity", tuple(vel), yaw=yaw)
     task.t_msg = nav.t
