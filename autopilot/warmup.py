@@ -10,8 +10,10 @@ with arguments of the flight's types (numba compiles exactly the signatures the 
 *drills* registered here (``drill``), grouped by the process that runs them:
 
 - ``autopilot`` (this module): the navigation filter on a short synthetic hover and ground stream (every
-  aiding source, the camera time checks, the output predictor), both controllers (truth and filter feedback,
-  trajectory and navigator setpoints), the trajectory guidance kernel;
+  aiding source, the camera time checks, the output predictor, its flight record), the controller through the
+  flight core (truth or filter feedback, trajectory and navigator setpoints), the trajectory guidance kernel.
+  The process warms what its flight can reach: its controller (a flight never changes it) and the filter on
+  ``--feedback ekf`` (on truth it has none); the in-process shell and the tests warm every combination;
 - ``sitl`` (``sitl.warmup``): the plant, the wind, every sensor and the flight log, on a throwaway plant side;
 - ``inprocess`` (``sitl.warmup``): the in-process shell's channel kernel.
 

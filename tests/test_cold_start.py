@@ -2,9 +2,9 @@
 
 - Every numba kernel in the packages is reached by a start-up warm-up drill (``autopilot.warmup``), or is only
   ever called from inside another kernel (compiled with it), or is called from nowhere; and after the warm-up,
-  in-process flights of both controllers on the filter and on the truth, and a navigator flight (GUIDED take-off,
-  velocity and position targets, landing), compile nothing more: the drills call the kernels with the
-  flight's argument types.  One fresh interpreter (the test process's own compiled signatures would hide a
+  in-process flights (take-off and landing: the nonlinear controller on the filter, the baseline on the truth;
+  a navigator flight on the filter: GUIDED take-off, velocity and position targets, landing) compile nothing
+  more: the drills call the kernels with the flights' argument types.  One fresh interpreter (the test process's own compiled signatures would hide a
   drill that calls a kernel with the wrong types).
 - The lockstep flight from empty numba and gain caches (``NUMBA_CACHE_DIR``, ``MARS_HELI_CACHE_DIR`` pointed at
   fresh folders): ``mars-sitl --check hover --duration 6`` (the default: the filter flies) exits 0, both
@@ -89,15 +89,15 @@ class Script:
 
 def navigator(core):
     nav = Navigator(core, NavParams(), Home(*JEZERO_HOME))
-    return Script(nav, [(0.2, lambda n: n.set_mode(Mode.GUIDED)), (0.3, lambda n: n.arm()),
-                        (0.4, lambda n: n.takeoff(2.0)), (4.0, lambda n: n.set_position_target(None, (1.0, 0.0, 0.0), None)),
-                        (6.0, lambda n: n.reposition((2.0, 1.0, -2.0), None)), (9.0, lambda n: n.land())])
+    # armed once the filter has levelled (1 s at rest)
+    return Script(nav, [(0.2, lambda n: n.set_mode(Mode.GUIDED)), (1.5, lambda n: n.arm()),
+                        (1.6, lambda n: n.takeoff(2.0)), (5.0, lambda n: n.set_position_target(None, (1.0, 0.0, 0.0), None)),
+                        (7.0, lambda n: n.reposition((2.0, 1.0, -2.0), None)), (9.0, lambda n: n.land())])
 
 
-for c in ("nonlinear", "baseline"):
-    for fb in ("ekf", "truth"):
-        fly(f"{c}-{fb}", c, fb, takeoff_and_land, 10.0)
-fly("navigator-truth", "nonlinear", "truth", navigator, 14.0)
+fly("nonlinear-ekf", "nonlinear", "ekf", takeoff_and_land, 9.0)      # each controller, each feedback once
+fly("baseline-truth", "baseline", "truth", takeoff_and_land, 9.0)
+fly("navigator-ekf", "nonlinear", "ekf", navigator, 13.0)
 late = W.late(rep)
 
 # every dispatcher: reached by a drill, or called only inside a reached kernel, or called from nowhere
@@ -141,7 +141,7 @@ def test_every_kernel_is_warmed_with_the_flights_types():
     for name, f in res["flights"].items():           # the flights flew (a kernel path was really taken)
         assert f["stable"], (name, f)
         assert f["max_climb_m"] > 1.0, (name, f)
-    for name in ("nonlinear-ekf", "baseline-ekf", "nonlinear-truth", "baseline-truth"):
+    for name in ("nonlinear-ekf", "baseline-truth"):
         assert res["flights"][name]["landed"], (name, res["flights"][name])
 
 
