@@ -45,6 +45,7 @@ SCHEMA = 1
 EV_IMU, EV_RANGE, EV_FLOW, EV_TILT, EV_RESET, EV_GROUND, EV_REST, EV_CAMERA, EV_TCHK, EV_OUTPUT = range(10)
 _KIND_OF = {ImuSample: EV_IMU, RangeSample: EV_RANGE, FlowSample: EV_FLOW, TiltSample: EV_TILT}
 MAXDIM = 6
+_OUT_COLS = np.r_[13:19, 6:10]      # the output predictor's array (filter._out): position, velocity, quaternion
 
 
 class RecordError(ValueError):
@@ -82,29 +83,49 @@ class FilterRecord:
             self.st_P.append(P.copy())
 
     # --- arrays
-    def arrays(self) -> dict[str, np.ndarray]:
-        rows: dict[int, list] = {k: [] for k in range(10)}
-        kinds = np.empty(len(self.events), dtype=np.int8)
-        for i, e in enumerate(self.events):
-            k = _KIND_OF.get(type(e))
-            if k == EV_IMU:
-                rows[k].append((e[0], *e[1], *e[2]))
-            elif k is not None:
-                rows[k].append(tuple(float(v) for v in e))
-            elif type(e) is np.ndarray:
-                k = EV_OUTPUT             # the output predictor's array: position, velocity, quaternion
-                rows[k].append(np.concatenate((e[13:19], e[6:10])))
-            elif e[0] == "flag":            # ("flag", kind, t_us, value): one array for all flag kinds
-                k = e[1]
-                rows[EV_GROUND].append(e[2:])
+    def arrays(self, inputs: bool = True) -> dict[str, np.ndarray]:
+        """The record as arrays (schema in the module docstring); ``inputs=False``: fusions, resets and
+        states only (what the consistency figures need; converting the inputs is most of the cost)."""
+        out = self._fusion_state_arrays()
+        return {**self._input_arrays(), **out} if inputs else out
+
+    def _input_arrays(self) -> dict[str, np.ndarray]:
+        ev = self.events
+        kmap = {**_KIND_OF, np.ndarray: EV_OUTPUT, tuple: -1}
+        kinds = np.array([kmap[type(e)] for e in ev], dtype=np.int8)
+        flag_rows, reset_rows = [], []
+        for i in np.nonzero(kinds == -1)[0].tolist():
+            e = ev[i]
+            if e[0] == "flag":              # ("flag", kind, t_us, value): one array for all flag kinds
+                kinds[i] = e[1]
+                flag_rows.append(e[2:])
             else:                           # ("reset", t_us, n, e, d, yaw, has_q, qw, qx, qy, qz)
-                k = EV_RESET
-                rows[EV_RESET].append(e[1:])
-            kinds[i] = k
+                kinds[i] = EV_RESET
+                reset_rows.append(e[1:])
 
-        def arr(k, width):
-            return np.array(rows[k], dtype=float).reshape(-1, width)
+        def pick(k):
+            return [ev[i] for i in np.nonzero(kinds == k)[0].tolist()]
 
+        def rows(k, width):
+            return np.array([tuple(e) for e in pick(k)], dtype=float).reshape(-1, width)
+
+        imu = pick(EV_IMU)
+        imu_a = np.empty((len(imu), 7))
+        if imu:
+            imu_a[:, 0] = [e[0] for e in imu]
+            imu_a[:, 1:4] = [e[1] for e in imu]
+            imu_a[:, 4:7] = [e[2] for e in imu]
+        outs = pick(EV_OUTPUT)
+        out_a = np.array(outs)[:, _OUT_COLS] if outs else np.zeros((0, 10))
+        return {
+            "schema": np.array(SCHEMA), "params_json": np.array(json.dumps(self.params)),
+            "gravity": np.array(self.gravity), "time_checks": np.array(self.time_checks),
+            "state_every": np.array(self.state_every),
+            "ev_kind": kinds, "imu": imu_a, "range": rows(EV_RANGE, 4), "flow": rows(EV_FLOW, 9),
+            "tilt": rows(EV_TILT, 4), "reset": np.array(reset_rows, dtype=float).reshape(-1, 10),
+            "flags": np.array(flag_rows, dtype=float).reshape(-1, 2), "output": out_a}
+
+    def _fusion_state_arrays(self) -> dict[str, np.ndarray]:
         nf = len(self.fusions)
         innov = np.full((nf, MAXDIM), np.nan)
         sd = np.full((nf, MAXDIM), np.nan)
@@ -114,12 +135,6 @@ class FilterRecord:
         fu = np.array([f[:6] for f in self.fusions], dtype=float).reshape(-1, 6)
         rs = np.array(self.resets, dtype=float).reshape(-1, 3)
         return {
-            "schema": np.array(SCHEMA), "params_json": np.array(json.dumps(self.params)),
-            "gravity": np.array(self.gravity), "time_checks": np.array(self.time_checks),
-            "state_every": np.array(self.state_every),
-            "ev_kind": kinds, "imu": arr(EV_IMU, 7), "range": arr(EV_RANGE, 4), "flow": arr(EV_FLOW, 9),
-            "tilt": arr(EV_TILT, 4), "reset": arr(EV_RESET, 10), "flags": arr(EV_GROUND, 2),
-            "output": arr(EV_OUTPUT, 10),
             "fu_t_us": fu[:, 0], "fu_src": fu[:, 1].astype(np.int8), "fu_dim": fu[:, 2].astype(np.int8),
             "fu_result": fu[:, 3].astype(np.int8), "fu_ratio": fu[:, 4], "fu_nis": fu[:, 5],
             "fu_innov": innov, "fu_sd": sd,

@@ -99,7 +99,7 @@ def replay(rec: dict, params=None):
             est.set_camera_enabled(bool(r[1]))
         else:
             est.time_checks = bool(r[1])
-    return np.array(outs).reshape(-1, 10), new.arrays(), est
+    return np.array(outs).reshape(-1, 10), new.arrays(inputs=False), est
 
 
 class _Discard(list):

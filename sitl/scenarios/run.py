@@ -194,7 +194,7 @@ def nav_figures(log, record, estimator) -> dict:
     from autopilot.estimation.consistency import figures
 
     p = estimator.p
-    f = figures(log.t, log.state, log.est, record.arrays(), (p.imu_pos_x, p.imu_pos_y, p.imu_pos_z))
+    f = figures(log.t, log.state, log.est, record.arrays(inputs=False), (p.imu_pos_x, p.imu_pos_y, p.imu_pos_z))
     f.pop("est_tilt_rms_deg", None)
     f.pop("est_heading_rms_deg", None)
     return f
