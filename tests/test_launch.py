@@ -36,6 +36,8 @@ def test_check_hover_lands_and_writes_a_tlog(tmp_path, instance):
     assert not left, f"mars-sitl exited but left {left} running"
     err = r.stderr
     assert "check hover passed: landed" in err
+    assert "feedback ekf" in err                                 # the default: the vehicle flies its filter
+    assert "compiled after the start-up warm-up" not in err     # take-off to landing: nothing compiled in flight
     assert f"tcp:127.0.0.1:{4560 + inst}" in err and f"sysid {1 + inst}" in err
     tlog = tmp_path / "flight.tlog"
     assert tlog.stat().st_size > 100_000
