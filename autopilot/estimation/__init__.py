@@ -27,8 +27,10 @@ What is observable, and what is not:
 - Height above ground: observable from the rangefinder (flat-ground assumption); vertical accel bias too.
 - Horizontal velocity: observable from flow x height (and zero-velocity on the ground).  Its noise grows
   with height, its scale error is the height error.
-- Heading: NOT observable in flight (no magnetometer, no landmarks): it starts from the ``reset`` yaw and
-  drifts with the residual yaw-rate bias (estimated at rest on the ground from zero-rate aiding, frozen in the air).
+- Heading: NOT observable (no magnetometer, no landmarks; ``EstimatorStatus.heading_aided`` is False): it
+  starts from the ``reset`` yaw and drifts with the residual yaw-rate bias.  That bias is observed only at rest
+  on the ground (zero-rate aiding, and the alignment's mean gyro, whose own variance is its prior); in the air
+  it is unobservable and moves only through correlations, which that prior keeps small.
 - Horizontal position: NOT observable: it is integrated velocity and drifts (random walk of the velocity
   error plus heading error x distance flown), as Ingenuity's did.  Its variance grows without bound.
 - Gyro bias x/y: observable in flight through attitude; z only on the ground.
@@ -36,6 +38,9 @@ What is observable, and what is not:
 API (the flight core's view): ``NavFilter(params, gravity)``, ``reset(t_us, position_ned, yaw)``,
 ``handle(sample)``, ``output() -> NavOutput``, ``status -> EstimatorStatus``, ``set_on_ground(bool)``,
 ``set_at_rest(bool)`` (disarmed on the ground: zero-rate aiding), ``set_camera_enabled(bool)``, ``time_checks`` (bool, default on).
+``attach_record(record.FilterRecord())``: every input, fusion and state on record; ``replay.py`` runs a record
+through the filter again (bit for bit); ``consistency.py``: NEES / NIS and the tilt / heading split against
+the truth (the many-seed harness is bench/consistency.py; docs/estimation.md).
 """
 
 from .filter import EstimatorError, NavFilter, NavOutput, quat_from_euler
