@@ -253,6 +253,7 @@ class Vehicle:
         n = len(items)
         self.conn.mav.mission_count_send(self.sysid, self.compid, n, mission_type)
         tries = 0
+        last_sent = None
         while True:
             m = self.recv(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), timeout,
                           cond=lambda m: getattr(m, "mission_type", 0) == mission_type)
@@ -260,7 +261,12 @@ class Vehicle:
                 tries += 1
                 if tries > retries:
                     raise GcsError(f"mission upload timed out ({retries} retries)")
-                self.conn.mav.mission_count_send(self.sysid, self.compid, n, mission_type)
+                # the spec: until the first request, the count is resent; after it the vehicle re-requests, and
+                # the last item is resent in case its loss is what we are both waiting for
+                if last_sent is None:
+                    self.conn.mav.mission_count_send(self.sysid, self.compid, n, mission_type)
+                else:
+                    self._send_item(items[last_sent], mission_type)
                 continue
             tries = 0
             if m.get_type() == "MISSION_ACK":
@@ -271,8 +277,9 @@ class Vehicle:
             if not 0 <= m.seq < n:
                 raise GcsError(f"vehicle asked for item {m.seq} of {n}")
             self._send_item(items[m.seq], mission_type)
+            last_sent = m.seq
 
-    def download(self, mission_type: int = 0, timeout: float = 1.5, retries: int = 5) -> list[Item]:
+    def download(self, mission_type: int = 0, timeout: float = 0.5, retries: int = 10) -> list[Item]:
         for _ in range(retries + 1):
             self.conn.mav.mission_request_list_send(self.sysid, self.compid, mission_type)
             m = self.recv(("MISSION_COUNT",), timeout)
@@ -307,7 +314,10 @@ class Vehicle:
         raise GcsError("no MISSION_ACK to MISSION_CLEAR_ALL")
 
     # ---- parameter protocol
-    def params(self, timeout: float = 5.0) -> dict[str, float]:
+    def params(self, timeout: float = 5.0, retries: int = 10) -> dict[str, float]:
+        """The whole table: PARAM_REQUEST_LIST, then each index still missing when the stream goes quiet asked
+        for alone (PARAM_REQUEST_READ by index, as QGC and MAVProxy do), so a lossy link costs retries, not
+        the list."""
         self.conn.mav.param_request_list_send(self.sysid, self.compid)
         got: dict[int, tuple[str, float]] = {}
         count = None
@@ -315,10 +325,33 @@ class Vehicle:
         while time.monotonic() < end and (count is None or len(got) < count):
             m = self.recv(("PARAM_VALUE",), 0.5)
             if m is None:
+                if count is not None:
+                    break                   # the stream went quiet: ask for the gaps
+                self.conn.mav.param_request_list_send(self.sysid, self.compid)     # the request was lost
                 continue
             count = m.param_count
-            got[m.param_index] = (m.param_id, m.param_value)
+            if 0 <= m.param_index < count:
+                got[m.param_index] = (m.param_id, m.param_value)
             end = max(end, time.monotonic() + 1.0)
+        for _ in range(retries):
+            if count is None:
+                self.conn.mav.param_request_list_send(self.sysid, self.compid)
+                m = self.recv(("PARAM_VALUE",), timeout)
+                if m is None:
+                    continue
+                count = m.param_count
+                got[m.param_index] = (m.param_id, m.param_value)
+            missing = [i for i in range(count) if i not in got]
+            if not missing:
+                break
+            for i in missing:
+                self.conn.mav.param_request_read_send(self.sysid, self.compid, b"", i)
+            quiet_end = time.monotonic() + 0.3
+            while time.monotonic() < quiet_end and len(got) < count:
+                m = self.recv(("PARAM_VALUE",), 0.1)
+                if m is not None and 0 <= m.param_index < count:
+                    got[m.param_index] = (m.param_id, m.param_value)
+                    quiet_end = time.monotonic() + 0.3
         if count is None or len(got) < count:
             raise GcsError(f"parameter list incomplete: {len(got)} of {count}")
         return {name: value for name, value in (got[i] for i in sorted(got))}

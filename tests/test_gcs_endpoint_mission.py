@@ -130,14 +130,17 @@ def test_upload_timeouts_retry_then_cancel_keeping_the_old_mission(rig):
     rig.step(2)
     send_item(rig, MISSION[0])
     assert requests(rig.step(2)) == [1]
-    # silence: the request is repeated every 1.5 s of WALL time (simulation time alone does nothing)
+    # silence: the request is repeated every timeout_s (250 ms, PX4's retry timeout) of WALL time (simulation
+    # time alone does nothing), until retries x timeout_s (5 s) pass without progress
+    mp = rig.ep.missions
+    assert (mp.timeout_s, mp.retries) == (0.25, 20)
     assert requests(rig.step(2000)) == []
     retried = []
-    for _ in range(5):
-        rig.clock.t += 1.6
+    for _ in range(mp.retries):
+        rig.clock.t += mp.timeout_s + 0.01
         retried += requests(rig.step(2))
-    assert retried == [1] * 5
-    rig.clock.t += 1.6
+    assert retried == [1] * mp.retries
+    rig.clock.t += mp.timeout_s + 0.01
     got = rig.step(2)
     assert acks(got) == [(M.MAV_MISSION_OPERATION_CANCELLED, 0)]
     assert any("timed out" in m.text for m in got if m.get_type() == "STATUSTEXT")
@@ -147,7 +150,7 @@ def test_upload_timeouts_retry_then_cancel_keeping_the_old_mission(rig):
     # an answer within the timeout resets the retry count: a slow client still completes
     rig.mav.mission_count_send(1, 1, 3, 0)
     for seq in range(3):
-        rig.clock.t += 1.6
+        rig.clock.t += mp.timeout_s * (mp.retries - 1)
         rig.step(1)
         send_item(rig, MISSION[seq])
         rig.step(1)

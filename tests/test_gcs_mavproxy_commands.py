@@ -65,7 +65,7 @@ def test_mavproxy_usual_commands(tmp_path):
             say("set streamrate 2")
             assert wait_for(lambda: srv.ep.schedule.interval_us.get("ATTITUDE") == 500_000, 10.0), \
                 srv.ep.schedule.interval_us.get("ATTITUDE")
-            assert wait_for(lambda: printed("Received 9 parameters"), 30.0), "".join(output[-10:])   # the table
+            assert wait_for(lambda: printed(f"Received {len(store)} parameters"), 30.0), "".join(output[-10:])
             say("param set SR_NAV_HZ 2")
             assert wait_for(lambda: store.get("SR_NAV_HZ") == 2.0, 10.0), "".join(output[-30:])
             say("param show SR_NAV_HZ")

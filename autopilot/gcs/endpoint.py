@@ -100,8 +100,8 @@ SYSID_PARAM = _SETTINGS_FIELDS["sysid"].metadata["mav_name"]
 class GcsEndpoint:
     def __init__(self, nav: VehicleCommands, params: ParamStore, out: str = "udp:127.0.0.1:14550",
                  sysid: int | None = None, compid: int = 1, home: Home | None = None,
-                 wall_clock: Callable[[], float] = time.monotonic, mission_timeout_s: float = 1.5,
-                 mission_retries: int = 5, events_period_us: int = 10_000, signing: Signing | None = None):
+                 wall_clock: Callable[[], float] = time.monotonic, mission_timeout_s: float = 0.25,
+                 mission_retries: int = 20, events_period_us: int = 10_000, signing: Signing | None = None):
         self.nav = nav
         self.params = params
         self.wall_clock = wall_clock

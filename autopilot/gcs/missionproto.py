@@ -4,6 +4,9 @@ by the navigator; ``nav.validate_item`` / ``nav.set_mission`` decide whether a t
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) per item -> MISSION_ITEM_INT (or the legacy float
 MISSION_ITEM, converted; after one, requests go out as legacy MISSION_REQUEST) -> MISSION_ACK.
 * The item with the expected seq is accepted whenever it arrives (also before it was requested).
+* A repeated MISSION_COUNT (same client, type and count) during the upload continues it: the expected item
+  is requested again (a lossy link made the client resend it; starting over would make each loss cost the
+  whole upload).
 * Any other item is ignored.  The expected one is requested again, except after a duplicate of the item just
   accepted (expected - 1): the request for the expected one is then already on its way, and answering every
   duplicate with a request would double the traffic for the rest of the upload.
@@ -11,7 +14,9 @@ MISSION_ITEM, converted; after one, requests go out as legacy MISSION_REQUEST) -
   (and a STATUSTEXT saying why).  The navigator's mission is replaced (``nav.set_mission``) only once every
   item is in: a partial or refused upload leaves the old mission flying.  Count 0 clears.
 * Timeouts are NETWORK timeouts on the wall clock (the only wall-clock use besides link loss): a request
-  unanswered for ``timeout_s`` (1.5 s) is sent again, up to ``retries`` (5) times, then the upload is cancelled
+  unanswered for ``timeout_s`` (the endpoint's 250 ms: PX4's retry timeout; MAVSDK waits only a few times
+  its own 0.5 s for the next request, so a slower re-request loses uploads on a lossy link) is sent again, up
+  to ``retries`` (20: 5 s without progress, PX4's protocol timeout) times, then the upload is cancelled
   (MISSION_ACK OPERATION_CANCELLED + STATUSTEXT) and the protocol is idle again.
 * A repeat of the last item after the final ACK (the client missed the ACK) gets the ACK again.
 
@@ -91,7 +96,7 @@ class _Done:
 class MissionProtocol:
     def __init__(self, nav: VehicleCommands, mav: Any, send: Callable[[Any], None],
                  announce: Callable[[int, str], None], send_current: Callable[[], None],
-                 wall_clock: Callable[[], float], timeout_s: float = 1.5, retries: int = 5,
+                 wall_clock: Callable[[], float], timeout_s: float = 0.25, retries: int = 20,
                  current_seq: Callable[[], int] = lambda: -1,
                  guided: Callable[[MissionItem], MissionResult] | None = None):
         self.nav = nav
@@ -142,6 +147,11 @@ class MissionProtocol:
         up = self.upload
         if up is not None and (up.mission_type != mt or up.partner != partner):
             self._ack(partner, M.MAV_MISSION_DENIED, mt, "mission upload refused: another upload in progress")
+            return
+        if up is not None and m.count == up.count:
+            # the client's timeout resent MISSION_COUNT (our request or its item was lost on the way): go on
+            # from the item expected instead of starting over (PX4 does the same before the first item)
+            self._request(up)
             return
         self.upload = None
         if m.count == 0:

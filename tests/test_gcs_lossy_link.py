@@ -1,0 +1,225 @@
+"""Lossy links: mission upload and download, the parameter list and a parameter set, and commands complete
+correctly through a seeded proxy that drops 20 % of the datagrams both ways, duplicates 5 % and delays (so
+reorders) by up to 50 ms -- with mars-gcs (gcs_tools.mav), pymavlink (a script doing the spec's retries),
+MAVProxy and MAVSDK-Python 4.x, each against the real GCS endpoint serviced at real time with the fake
+navigator and the vehicle's parameter table without gains (GCS, navigator, EKF: ~120 parameters)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from lossy_proxy import LossyProxy
+from test_gcs_endpoint_clients import HOME, OFFSETS, _mavproxy, free_port, wait_for
+from test_gcs_endpoint_harness import FakeNav
+
+from autopilot.gcs import GcsEndpoint
+from autopilot.gcs.settings import GcsParams
+from autopilot.params import ParamStore
+from autopilot.vehicle_api import Mode
+
+pytestmark = pytest.mark.timeout(300)
+LOSS = 0.2
+
+
+def lossy_store() -> ParamStore:
+    from autopilot.estimation.params import EkfParams
+    from autopilot.navigation.params import NavParams
+
+    s = ParamStore()
+    s.add_component("gcs", GcsParams())
+    s.add_component("nav", NavParams(), prefix="NAV")
+    s.add_component("ekf", EkfParams(), prefix="EKF", prefix_mav_names=True)
+    return s
+
+
+class Lossy:
+    """Endpoint (fake navigator) -> proxy -> a ground station listening on ``gcs_port``."""
+
+    def __init__(self, seed: int):
+        self.nav = FakeNav()
+        self.store = lossy_store()
+        self.gcs_port = free_port()
+        self.proxy = LossyProxy(self.gcs_port, loss=LOSS, seed=seed)
+        self.ep = GcsEndpoint(self.nav, self.store, out=f"udp:127.0.0.1:{self.proxy.vehicle_port}")
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        t = 0
+        try:
+            while not self._stop.is_set():
+                t += 2000
+                self.ep.service(t)
+                time.sleep(0.002)
+        except BaseException as exc:
+            self.error = exc
+
+    def __enter__(self) -> Lossy:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.ep.close()
+        self.proxy.close()
+        assert self.error is None, self.error
+        assert self.proxy.counts["dropped"] > 0.1 * self.proxy.counts["in"]      # the link really was lossy
+
+
+def mission_items():
+    from gcs_tools.missionfile import Item
+
+    items = [Item(0, 16, 0, 1, 1, 0, 0, 0, 0, HOME.lat_deg, HOME.lon_deg, HOME.alt_m),
+             Item(1, 22, 3, 0, 1, 0, 0, 0, 0, HOME.lat_deg, HOME.lon_deg, 5.0)]
+    for k, (n, e) in enumerate(OFFSETS, start=2):
+        lat, lon, _ = HOME.to_geodetic(n, e, 0.0)
+        items.append(Item(k, 16, 3, 0, 1, 0, 0.5, 0, 0, lat, lon, 5.0))
+    items.append(Item(len(items), 21, 3, 0, 1, 0, 0, 0, 0, HOME.lat_deg, HOME.lon_deg, 0.0))
+    return items
+
+
+def test_mars_gcs_through_20_percent_loss():
+    from gcs_tools.mav import Vehicle
+
+    with Lossy(seed=1) as rig:
+        t0 = time.monotonic()
+        v = Vehicle(f"udpin:127.0.0.1:{rig.gcs_port}").connect(30.0)
+        connect_s = time.monotonic() - t0
+        try:
+            items = mission_items()
+            t0 = time.monotonic()
+            v.upload(items)
+            upload_s = time.monotonic() - t0
+            t1 = time.monotonic()
+            got = v.download()
+            download_s = time.monotonic() - t1
+            t1 = time.monotonic()
+            params = v.params()
+            params_s = time.monotonic() - t1
+            assert v.param_set("SR_NAV_HZ", 3.0) == pytest.approx(3.0)
+            assert v.command(176, 1, 4).ok                    # DO_SET_MODE GUIDED
+            assert v.command(400, 1).ok                       # arm
+        finally:
+            v.close() if hasattr(v, "close") else v.conn.close()
+    assert [i.command for i in rig.nav.missions[0]] == [i.command for i in items]
+    assert [(i.command, round(i.lat, 6), round(i.lon, 6)) for i in got] == \
+        [(i.command, round(i.lat, 6), round(i.lon, 6)) for i in items]
+    assert len(params) == len(rig.store) and params["SR_NAV_HZ"] == GcsParams().rate_nav    # read before the set
+    assert rig.store.get("SR_NAV_HZ") == 3.0 and rig.nav.mode == Mode.GUIDED and rig.nav.armed
+    print(f"mars-gcs through {LOSS:.0%} loss: connect {connect_s:.2f} s, upload of {len(items)} items "
+          f"{upload_s:.2f} s, download {download_s:.2f} s, {len(params)} parameters {params_s:.2f} s")
+
+
+def test_pymavlink_script_with_the_spec_retries():
+    """A bare pymavlink client doing what the spec says a GCS does: resend a command with ``confirmation``
+    incremented until its COMMAND_ACK comes; re-request a parameter until its PARAM_VALUE comes."""
+    from test_gcs_endpoint_harness import M, mavutil
+
+    with Lossy(seed=2) as rig:
+        c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{rig.gcs_port}", source_system=255, source_component=190)
+        try:
+            assert c.wait_heartbeat(timeout=30) is not None
+            for conf in range(10):
+                c.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, conf, 1, 4, 0, 0, 0, 0, 0)
+                ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0)
+                if ack is not None and ack.command == M.MAV_CMD_DO_SET_MODE:
+                    break
+            assert ack is not None and ack.result == 0
+            for _ in range(10):
+                c.mav.param_set_send(1, 1, b"SR_POS_HZ", 4.0, M.MAV_PARAM_TYPE_REAL32)
+                pv = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+                if pv is not None and pv.param_id == "SR_POS_HZ":
+                    break
+            assert pv is not None and pv.param_value == 4.0
+        finally:
+            c.close()
+    assert rig.nav.mode == Mode.GUIDED and rig.store.get("SR_POS_HZ") == 4.0
+    assert sum(1 for c in rig.nav.calls if c == ("set_mode", Mode.GUIDED)) == 1      # retries not re-run
+
+
+@pytest.mark.slow         # ~25 s
+def test_mavproxy_through_20_percent_loss(tmp_path):
+    exe = _mavproxy()
+    if exe is None:
+        pytest.skip("mavproxy.py not installed")
+    lines = ["QGC WPL 110"] + [f"{i.seq}\t{i.current}\t{i.frame}\t{i.command}\t0\t{i.param2}\t0\t0\t"
+                               f"{i.lat:.8f}\t{i.lon:.8f}\t{i.alt:.2f}\t1" for i in mission_items()]
+    (tmp_path / "m.txt").write_text("\n".join(lines) + "\n")
+    with Lossy(seed=3) as rig:
+        proc = subprocess.Popen(
+            [sys.executable, exe, f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--cmd=set param_ftp 0",
+             "--no-state"], cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True)
+        output: list[str] = []
+        reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
+        reader.start()
+
+        def say(cmd: str) -> None:
+            proc.stdin.write(cmd + "\n")
+            proc.stdin.flush()
+
+        try:
+            assert wait_for(lambda: any("online system 1" in x for x in output), 60.0), "".join(output[-10:])
+            assert wait_for(lambda: any(f"Received {len(rig.store)} parameters" in x for x in output), 90.0), \
+                "".join(output[-10:])
+            # MAVProxy stops answering requests once it has sent the last item, so when that one is lost the
+            # vehicle cancels (old mission kept, never a partial one) and the user loads again, as one would
+            for _attempt in range(4):
+                n_cancel = sum("OPERATION_CANCELLED" in x for x in output)
+                say("wp load m.txt")
+                if wait_for(lambda n=n_cancel: len(rig.nav.missions[0]) == len(lines) - 1
+                            or sum("OPERATION_CANCELLED" in x for x in output) > n, 60.0):
+                    if len(rig.nav.missions[0]) == len(lines) - 1:
+                        break
+                assert rig.nav.missions[0] == [], "a partial mission was stored"
+            assert len(rig.nav.missions[0]) == len(lines) - 1, "".join(output[-20:])
+            say("param set SR_NAV_HZ 3")
+            assert wait_for(lambda: rig.store.get("SR_NAV_HZ") == 3.0, 30.0)
+            say("mode GUIDED")
+            assert wait_for(lambda: rig.nav.mode == Mode.GUIDED, 30.0)
+        finally:
+            try:
+                proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+            reader.join(5.0)
+
+
+@pytest.mark.slow         # ~11 s
+def test_mavsdk_through_20_percent_loss():
+    mavsdk = pytest.importorskip("mavsdk")
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+    from mavsdk.plugins.param import Param
+
+    with Lossy(seed=4) as rig:
+        drone = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        try:
+            assert drone.add_any_connection(f"udpin://127.0.0.1:{rig.gcs_port}") == mavsdk.ConnectionResult.SUCCESS
+            system = drone.first_autopilot(timeout_s=30.0)
+            assert system is not None and wait_for(system.is_connected, 30.0)
+            items = []
+            for n, e in OFFSETS:
+                lat, lon, _ = HOME.to_geodetic(n, e, 0.0)
+                items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=5.0,
+                                         speed_m_s=1.0, is_fly_through=False, acceptance_radius_m=0.5))
+            mission = Mission(system)
+            mission.upload_mission(MissionPlan(items))
+            got = mission.download_mission()
+            params = Param(system).get_all_params()
+            Action(system).arm()
+        finally:
+            drone.destroy() if hasattr(drone, "destroy") else None
+    assert len([i for i in rig.nav.missions[0] if i.command == 16]) == 4
+    assert len(got.mission_items) == 4
+    assert math.isclose(got.mission_items[2].latitude_deg, HOME.to_geodetic(10.0, 10.0, 0.0)[0], abs_tol=1e-6)
+    assert len(params.float_params) + len(params.int_params) == len(rig.store)
+    assert rig.nav.armed
