@@ -263,8 +263,9 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
                     wall_time_s=float(pl["wall_time_s"]))
     ap_extra = json.loads(str(apr["extra"]))
     extra = {"link": {"sitl": summary["link"], "autopilot": ap_extra.get("link"),
-                      "cpu_s": {"sitl": summary.get("cpu_s"), "autopilot": (ap_extra.get("link") or {}).get("cpu_s")}},
-             "instance": inst, "startup": {"sitl": summary.get("startup"), "autopilot": ap_extra.get("startup")}}
+                      "cpu_s": {"sitl": summary.get("cpu_s"), "autopilot": (ap_extra.get("link") or {}).get("cpu_s")},
+                      "startup": {"sitl": summary.get("startup"), "autopilot": ap_extra.get("startup")}},
+             "instance": inst}
     for key in ("innovation_rejects", "camera_time_fault"):     # the estimator's figures, as the autopilot saw them
         if key in ap_extra:
             extra[key] = ap_extra[key]
