@@ -46,7 +46,7 @@ def test_same_seed_same_flight_bit_for_bit(flights, feedback):
     # (the filter-consistency figures need the filter's record, kept in process only: est_heading_sigma_deg,
     # est_heading_max_sigmas, est_nees, est_nis, est_resets; see sitl/scenarios/run.py nav_figures)
     nav = {"est_heading_sigma_deg", "est_heading_max_sigmas", "est_nees", "est_nis", "est_resets"}
-    skip = {"_log", "wall_time_s", "shell", "link", "instance"} | nav
+    skip = {"_log", "wall_time_s", "shell", "link", "instance", "startup"} | nav     # startup: lockstep only
     if feedback == "ekf":
         assert nav <= set(a)
     assert {k: v for k, v in a.items() if k not in skip} == {k: v for k, v in b.items() if k not in skip}
