@@ -1,6 +1,10 @@
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -14,8 +18,41 @@ from sitl import params
 _SESSION_DIR = tempfile.mkdtemp(prefix="mars-heli-tests-")
 os.environ["MARS_HELI_CACHE_DIR"] = os.path.join(_SESSION_DIR, "cache")
 
+# Warm-up in the background (``MARS_HELI_TEST_WARMUP=0`` turns it off): the session's gain tunings and every
+# numba kernel a flight reaches (``autopilot.warmup``, all processes), in a child process of its own on the
+# core the test process leaves idle, so the tests find both caches filled instead of each paying its first
+# tuning or compile (tens of seconds on a fresh clone) on the critical path.  It only fills caches: a test
+# that runs first computes the same entry itself; the results are the same either way (content-keyed).
+_WARMUP = """
+from autopilot.control.tuning_defaults import default_gains
+for c in ("nonlinear", "baseline"):
+    default_gains(c, "ingenuity")
+from autopilot import warmup
+warmup.warm_up("inprocess")
+for c in ("nonlinear", "baseline"):
+    default_gains(c, "demonstrator")
+"""
+_warmup: subprocess.Popen | None = None
+
+
+def pytest_configure(config):
+    global _warmup
+    if os.environ.get("MARS_HELI_TEST_WARMUP", "1") == "0" or config.option.collectonly:
+        return
+    repo = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    _warmup = subprocess.Popen([sys.executable, "-c", _WARMUP], cwd=repo, env=env, stdin=subprocess.DEVNULL,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
 
 def pytest_unconfigure(config):
+    if _warmup is not None:
+        if _warmup.poll() is None:           # the session ended first: stop it (its own group, by its pid)
+            try:
+                os.killpg(_warmup.pid, signal.SIGKILL)
+            except OSError:
+                pass
+        _warmup.wait(timeout=10)
     shutil.rmtree(_SESSION_DIR, ignore_errors=True)
 
 
