@@ -6,11 +6,11 @@ few through a subprocess, to see what a user sees."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
 import pytest
+from proc_helpers import run_many
 
 from autopilot.control.design.__main__ import main as design_main
 from autopilot.hover_model import HoverModel, HoverModelError, shipped_path
@@ -174,9 +174,9 @@ def test_what_a_user_sees_in_a_terminal(tmp_path):
     """Through real processes: one line on stderr, exit status 2."""
     bad = tmp_path / "bad.json"
     bad.write_bytes(b"\xff\xfe\x00")
-    for cmd in ([sys.executable, "-m", "sitl.analysis", "gap", str(bad), str(bad)],
-                [sys.executable, "-m", "sitl.demo", "--vehicle", "nosuch", "--out", str(tmp_path)],
-                [sys.executable, "-m", "sitl.analysis", "openloop", "--duration", "-1"]):
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    cmds = ([sys.executable, "-m", "sitl.analysis", "gap", str(bad), str(bad)],
+            [sys.executable, "-m", "sitl.demo", "--vehicle", "nosuch", "--out", str(tmp_path)],
+            [sys.executable, "-m", "sitl.analysis", "openloop", "--duration", "-1"])
+    for p in run_many(list(cmds), timeout=120):       # side by side
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
         assert p.stderr.startswith("error:") and p.stdout == ""

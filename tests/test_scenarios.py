@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from proc_helpers import run_many
 
 from autopilot.control.base import make_controller
 from autopilot.hover_model import HoverModel
@@ -123,15 +124,15 @@ def test_bad_input():
     with pytest.raises(ScenarioError):
         run_scenario("loop-the-loop", "nonlinear")
     py = [sys.executable, "-m", "sitl.scenarios"]
-    p = subprocess.run([*py, "list"], capture_output=True, text=True, timeout=60)
+    bad = ((["run", "nope"], "unknown scenario"),
+           (["run", "hover-steps", "--controller", "lqr"], "unknown controller"),
+           (["run", "hover-steps", "--set", "flux=1"], "unknown parameter"),
+           (["run", "hover-steps", "--set", "air_density=9"], "outside its range"),
+           (["run", "hover-steps", "--gain", "rate_rp.nope=1"], "unknown field"),
+           (["run", "hover-steps", "--vehicle", "zeppelin"], "vehicle"))
+    p, *refused = run_many([[*py, "list"], *([*py, *args, "--json"] for args, _ in bad)], timeout=120)
     assert p.returncode == 0 and all(n in p.stdout for n in NAMES)
-    for args, needle in ((["run", "nope"], "unknown scenario"),
-                         (["run", "hover-steps", "--controller", "lqr"], "unknown controller"),
-                         (["run", "hover-steps", "--set", "flux=1"], "unknown parameter"),
-                         (["run", "hover-steps", "--set", "air_density=9"], "outside its range"),
-                         (["run", "hover-steps", "--gain", "rate_rp.nope=1"], "unknown field"),
-                         (["run", "hover-steps", "--vehicle", "zeppelin"], "vehicle")):
-        p = subprocess.run([*py, *args, "--json"], capture_output=True, text=True, timeout=120)
+    for (args, needle), p in zip(bad, refused, strict=True):
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, (args, p.stderr)
 
 
@@ -149,10 +150,10 @@ def test_cli_run_writes_plots_and_json(tmp_path):
 def test_same_seed_same_flight_across_processes():
     args = [sys.executable, "-m", "sitl.scenarios", "run", "hover-steps", "--controller", "baseline", "--seed", "11",
             "--set", "turbulence_intensity=0.8", "--set", "wind_north=2", "--json"]
-    outs = [json.loads(subprocess.run(args, capture_output=True, text=True, timeout=600, check=True).stdout)
-            for _ in range(2)]
+    procs = run_many([args, args, [*args[:8], "12", *args[9:]]], timeout=600)     # three processes, side by side
+    for p in procs:
+        assert p.returncode == 0, p.stderr
+    *outs, other = (json.loads(p.stdout) for p in procs)
     for k in ("rms_error_m", "max_error_m", "final_error_m", "overshoot_pct", "settling_time_s"):
         assert outs[0][k] == outs[1][k], k
-    other = json.loads(subprocess.run([*args[:8], "12", *args[9:]], capture_output=True, text=True, timeout=600,
-                                      check=True).stdout)
     assert other["rms_error_m"] != outs[0]["rms_error_m"]

@@ -709,13 +709,13 @@ print(hashlib.sha256(repr(out).encode()).hexdigest())
 
 
 def test_same_seed_same_samples_in_another_process():
-    import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    runs = [subprocess.run([sys.executable, "-c", _DIGEST_SCRIPT], capture_output=True, text=True, timeout=300,
-                           cwd=root) for _ in range(2)]
+    from proc_helpers import run_many
+
+    runs = run_many([[sys.executable, "-c", _DIGEST_SCRIPT]] * 2, timeout=300, cwd=root)     # side by side
     for p in runs:
         assert p.returncode == 0, p.stderr
     here: dict = {}
