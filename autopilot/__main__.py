@@ -148,7 +148,7 @@ def gain_overrides_to_store(store, items: list[str]) -> None:
                     raise AutopilotError(f"--gain {item}: {ch.reason}")
 
 
-def make_gcs(address: str, core, instance: int, home, store, rebuild_controller):
+def make_gcs(address: str, core, instance: int, home, store, rebuild_controller, signing_key: str | None = None):
     """The GCS endpoint and the navigator it commands (issue 8), every parameter owner bound to ``store``:
     the navigator (``nav``, in force at once), the controller gains (``gains``: a new controller while
     disarmed, refused while armed) and the estimator (``ekf``: saved, in force at the next start, as the
@@ -160,7 +160,13 @@ def make_gcs(address: str, core, instance: int, home, store, rebuild_controller)
     except ImportError as exc:
         raise AutopilotError(f"--gcs: the ground-station endpoint is not available in this build ({exc})") from None
     nav = Navigator(core, params=store.instance("nav") if "nav" in store.components() else None, home=home)
-    gcs = GcsEndpoint(nav, store, out=address, sysid=1 + instance, home=home)   # AddressError: exit 2
+    signing = None
+    if signing_key:
+        from .gcs.signing import Signing, read_key_file
+
+        signing = Signing(read_key_file(signing_key), key_file=signing_key)    # SETUP_SIGNING rewrites it
+    gcs = GcsEndpoint(nav, store, out=address, sysid=1 + instance, home=home,
+                      signing=signing)   # AddressError: exit 2
     comps = store.components()
     if "nav" in comps:
         store.bind("nav", nav.set_params)
@@ -238,7 +244,7 @@ def run(args) -> int:
     gcs = None
     if args.gcs:
         gcs, guidance = make_gcs(args.gcs, core, args.instance, home, store,
-                                 lambda g: make_controller(args.controller, model, g))
+                                 lambda g: make_controller(args.controller, model, g), args.signing_key)
         core.guidance = guidance
     link = HilLink(port=BASE_PORT + args.instance, sysid=1 + args.instance,
                    connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout,
@@ -327,6 +333,8 @@ def run(args) -> int:
     finish(warm, "autopilot")       # a warning line if anything compiled inside the flight
     print(f"autopilot: {why} (t = {sim:.3f} s, {link.n_ticks} ticks, {wall:.2f} s wall); link "
           f"{json.dumps(link.stats)}", file=sys.stderr, flush=True)
+    if gcs is not None:
+        print(f"autopilot: gcs link {json.dumps(gcs.stats())}", file=sys.stderr, flush=True)
     if status not in (0, 130):
         print(f"error: autopilot: {why}", file=sys.stderr, flush=True)
     return status
@@ -368,6 +376,7 @@ def main(argv=None) -> int:
     from .control.gains import GainError
     from .core import FEEDBACKS
     from .gcs.mavio import AddressError
+    from .gcs.signing import SigningKeyError, read_key_file
     from .geodesy import JEZERO_HOME
     from .guidance.trajectory import TrajectoryError
     from .hover_model import HoverModelError
@@ -390,6 +399,8 @@ def main(argv=None) -> int:
     ap.add_argument("--gain", action="append", default=[], metavar="LOOP.FIELD=VALUE",
                     help="override a controller gain")
     ap.add_argument("--gcs", default=None, metavar="ADDRESS", help="GCS endpoint, e.g. udp:127.0.0.1:14550")
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="MAVLink 2 signing on the GCS link: FILE holds the 32-byte key as 64 hex characters")
     ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
                     help="home for the GCS endpoint")
     ap.add_argument("--log", default=None, metavar="DIR", help="write DIR/autopilot.npz (the core's record); "
@@ -429,11 +440,13 @@ def main(argv=None) -> int:
             from .guidance.trajectory import Trajectory
 
             Trajectory.load(args.trajectory)
+        if args.signing_key:
+            read_key_file(args.signing_key)          # a bad key file fails before anything starts
         signal.signal(signal.SIGTERM, _sigterm)
         signal.signal(signal.SIGINT, _sigterm)
         return run(args)
     except (AutopilotError, ControllerError, GainError, HoverModelError, TrajectoryError, AddressError,
-            ParamFileError, OSError) as exc:
+            ParamFileError, SigningKeyError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

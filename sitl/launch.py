@@ -289,6 +289,9 @@ def build_parser() -> ArgumentParser:
     ap.add_argument("--out", default=None, metavar="ADDRESS",
                     help="telemetry destination of the GCS endpoint (None: udp:127.0.0.1:14550+10N)")
     ap.add_argument("--log", default=None, metavar="DIR", help="flight records: DIR/flight.tlog, DIR/autopilot.npz")
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="MAVLink 2 signing on the ground-station link: FILE holds the 32-byte key as 64 hex "
+                         "characters (ground stations need the same key)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (None: "
                     "run until interrupted or the autopilot exits)")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of peer silence = link lost")
@@ -324,6 +327,10 @@ def main(argv=None) -> int:
         host_port = out.split(":", 1)[1]
         if host_port.rsplit(":", 1)[0] not in ("127.0.0.1", "localhost"):
             raise P.ParamError(f"--out must stay on 127.0.0.1 (this SITL never sends elsewhere), got {out!r}")
+        if args.signing_key:
+            from autopilot.gcs.signing import read_key_file
+
+            read_key_file(args.signing_key)      # SigningKeyError (a ValueError): one line, exit 2
         from .hil import build_plant_side
 
         build_plant_side(cfg)       # validate --set/--wind/--gust/--vehicle before starting anything
@@ -356,6 +363,8 @@ def main(argv=None) -> int:
     ok, why = gcs_available()
     if ok:
         ap_cmd += ["--gcs", out]
+        if args.signing_key:
+            ap_cmd += ["--signing-key", args.signing_key]
     procs: list = []
 
     def on_term(_signo, _frame):

@@ -222,6 +222,15 @@ class GcsEndpoint:
     def close(self) -> None:
         self.link.close()
 
+    def stats(self) -> dict:
+        """Counters of the GCS link: every datagram received is a message used, or counted as bad, unknown,
+        not for us (``ignored``) or refused (signing / MAV_GCS_SYSID)."""
+        st = self.link.stats
+        return {"datagrams": st.datagrams, "messages": st.messages, "bad_datagrams": st.bad_datagrams,
+                "unknown_msgid": st.unknown, "ignored": self.ignored, "refused": dict(self.refused),
+                "peers_refused": st.peers_refused, "send_errors": st.send_errors,
+                "signing": self.signing.enabled}
+
     # ---- status, streams, events ---------------------------------------------------------------------
     def _vehicle_status(self) -> Any:
         if self._status_t != self.t_us or self._status is None:
