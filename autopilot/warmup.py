@@ -13,9 +13,11 @@ with arguments of the flight's types (numba compiles exactly the signatures the 
   aiding source, the camera time checks, the output predictor, its flight record), the controller through the
   flight core (truth or filter feedback, trajectory and navigator setpoints), the trajectory guidance kernel.
   The process warms what its flight can reach: its controller (a flight never changes it) and the filter on
-  ``--feedback ekf`` (on truth it has none); the in-process shell and the tests warm every combination;
+  ``--feedback ekf`` (on truth it has none);
 - ``sitl`` (``sitl.warmup``): the plant, the wind, every sensor and the flight log, on a throwaway plant side;
-- ``inprocess`` (``sitl.warmup``): the in-process shell's channel kernel.
+- ``inprocess`` (``sitl.warmup``): the in-process shell's channel kernel.  ``warm_up("inprocess")`` runs every
+  drill with every controller and feedback (the tests; the in-process shell itself has no link that a compile
+  could time out, and compiles at first use).
 
 ``warm_up(process, ctx)`` runs a process's drills and returns a ``WarmUpReport`` (how long, how many kernels
 compiled or loaded; ``line()`` is the one stderr line printed on a cold cache).  ``late(report)`` lists what was
