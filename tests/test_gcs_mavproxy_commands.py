@@ -103,3 +103,50 @@ def test_mavproxy_usual_commands(tmp_path):
     assert ned[2] == pytest.approx(-4.0, abs=0.01)          # MAVProxy's default guided frame: above home
     assert [i.command for i in nav.missions[0]] == [16, 22, 16, 16, 21]
     assert {i.command for i in nav.missions[1]} == {5001} and nav.missions[2][0].command == 5100
+
+
+def test_mavproxy_interoperates_with_signing(tmp_path):
+    """The vehicle keyed with sha256("mars-pass") (MAVProxy's passphrase rule): MAVProxy without the key is
+    refused; after `signing key mars-pass` its commands are accepted and it reads the vehicle's signed
+    frames."""
+    import hashlib
+
+    from autopilot.gcs.signing import Signing
+
+    exe = _mavproxy()
+    if exe is None:
+        pytest.skip("mavproxy.py not installed")
+    port = free_port()
+    nav = FakeNav()
+    with Serviced(nav, port) as srv:
+        srv.ep.signing = Signing(hashlib.sha256(b"mars-pass").digest())
+        srv.ep.signing.prepare_outgoing(srv.ep.mav)
+        proc = subprocess.Popen(
+            [sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--cmd=set param_ftp 0", "--no-state"],
+            cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        output: list[str] = []
+        reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
+        reader.start()
+
+        def say(cmd: str) -> None:
+            proc.stdin.write(cmd + "\n")
+            proc.stdin.flush()
+
+        try:
+            assert wait_for(lambda: any("online system 1" in x for x in output), 60.0), "".join(output[-10:])
+            say("mode GUIDED")
+            assert not wait_for(lambda: nav.mode == Mode.GUIDED, 3.0)            # unsigned: refused
+            assert srv.ep.refused["unsigned"] > 0
+            say("signing key mars-pass")
+            say("mode GUIDED")
+            assert wait_for(lambda: nav.mode == Mode.GUIDED, 10.0), "".join(output[-10:])
+            say("arm throttle")
+            assert wait_for(lambda: nav.armed, 10.0)
+            assert srv.ep.signing.accepted > 0 and srv.ep.refused["forged"] == 0
+        finally:
+            try:
+                proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+            reader.join(5.0)
