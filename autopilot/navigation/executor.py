@@ -4,7 +4,7 @@ counters, MISSION_STATE, and stepping through DO items.  What a navigation item 
 (``mission_current`` whenever the current item changes, ``item_reached`` through the navigator's callback).
 
 DO items run when reached in the sequence: DO_CHANGE_SPEED sets the cruise speed from the next leg on
-(p2 m/s; NaN or -1 no change), DO_JUMP jumps to p1 p2 times (-1 forever; counters reset when the mission
+(p2 m/s, at most NAV_VEL_MAX_XY; NaN or -1 no change), DO_JUMP jumps to p1 p2 times (-1 forever; counters reset when the mission
 restarts or the current item is set).  Each DO item reports ``item_reached`` when passed (a DO_JUMP once its
 repeats are used up), so a mission ending in a DO item still reports its last item.
 """

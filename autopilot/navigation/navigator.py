@@ -30,7 +30,9 @@ What it flies (each a queue of tasks, see ``tasks.Task``):
   the mode and task).
 
 GUIDED targets are checked against the ground, the fence, NAV_ALT_MAX, NAV_VEL_MAX_XY / _UP / _DN and NaN/inf
-before they are flown, and a velocity stream that stops holds after GUID_TIMEOUT: see ``modes/guided.py``.
+before they are flown (a streamed position on the ground is a landing there), and a velocity stream that stops
+holds after GUID_TIMEOUT: see ``modes/guided.py``.  A speed change above NAV_VEL_MAX_XY is flown at it
+(announced).
 
 Modes: GUIDED (takeoff, reposition, position/velocity targets), AUTO (the mission), LOITER (hold where it
 is), RTL (climb to RTL_ALT if lower, home, land), LAND (here), BRAKE (hard stop, hold).  STABILIZE is refused

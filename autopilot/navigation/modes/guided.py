@@ -6,11 +6,15 @@ Every target is checked before it is flown (``check_position``, ``clamp_velocity
 
 - a component that is NaN (or None) is "not given": a position takes it from the goto being flown or the
   reference, a yaw keeps the heading; ``inf`` anywhere is refused;
-- a position (seek, track, reposition, takeoff height) at or below the ground -- lower than NAV_MIN_CLEAR above
-  the resting height -- is refused, as is one outside the fence (FENCE_ALT_MAX, FENCE_RADIUS, the uploaded
-  fence zones) or above NAV_ALT_MAX (the vehicle's limit, fence or not);
+- a reposition or takeoff height at or below the ground -- lower than NAV_MIN_CLEAR above the resting height --
+  is refused; a streamed position (seek, track) there is clamped to a landing at its horizontal position while
+  flying (fly there at the current height, land, disarm; announced once, the same target again keeps that
+  landing going; during the spin-up the takeoff is given up), and on the ground it stays there.  A position
+  outside the fence (FENCE_ALT_MAX, FENCE_RADIUS, the uploaded fence zones) or above NAV_ALT_MAX (the vehicle's
+  limit, fence or not) is refused;
 - a velocity beyond NAV_VEL_MAX_XY (horizontal), NAV_VEL_MAX_UP / _DN is clamped (direction kept
-  horizontally), announced once per stream; in flight the velocity task stops a climb at NAV_ALT_MAX and flies
+  horizontally), announced once per stream, and followed at GUID_ACCEL (jerk-limited); a streamed yaw turns at
+  WP_YAW_RATE (repeating it does not restart the turn); in flight the velocity task stops a climb at NAV_ALT_MAX and flies
   a descent below LAND_FINAL_H as a landing (LAND_SPEED at most, horizontal speed brought to zero), then the
   touchdown detector disarms on the ground.  The fence
   holds velocities through its failsafe (FENCE_ACTION), as it does for every mode;
@@ -19,8 +23,11 @@ Every target is checked before it is flown (``check_position``, ``clamp_velocity
 
 Armed on the ground in GUIDED, a position target above the ground, or a velocity that climbs, takes off first
 (spin-up and boost as a takeoff, to the target's height, at least CLIMB_H up) and then flies it, as
-PX4 offboard does; a zero velocity or a target on the ground leaves it on the ground.  Targets streamed
-during a takeoff replace what follows the takeoff.
+PX4 offboard does; a velocity that still climbs takes over right after the boost (the commanded climb rate, no
+stop at CLIMB_H).  A zero velocity or a target on the ground leaves it on the ground.  Targets streamed
+during a takeoff replace what follows the takeoff.  A reposition (DO_REPOSITION, goto, guided mission item)
+during a takeoff, or armed on the ground in GUIDED, is flown after the takeoff, which climbs to the target's
+height if that is higher (announced).
 """
 
 from __future__ import annotations
