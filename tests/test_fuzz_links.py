@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from fuzz_stream import fields
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_gcs_endpoint_harness import FakeNav, M, Rig
@@ -114,7 +115,7 @@ _MSG_CLASSES = sorted(M.mavlink_map.values(), key=lambda c: c.id)
 def any_message(draw):
     cls = draw(st.sampled_from(_MSG_CLASSES))
     values = []
-    for name, typ, length in zip(cls.ordered_fieldnames, cls.fieldtypes, cls.array_lengths, strict=False):
+    for name, typ, length in fields(cls):
         ch = _struct_char(typ)
         if name in ("target_system",):
             values.append(draw(st.sampled_from([0, 1, 42])))
@@ -164,7 +165,7 @@ def test_gcs_endpoint_survives_every_message_id_of_the_dialect(rig):
     for cls in _MSG_CLASSES:
         for variant in ("zero", "max", "random"):
             values = []
-            for name, typ, n in zip(cls.ordered_fieldnames, cls.fieldtypes, cls.array_lengths, strict=False):
+            for name, typ, n in fields(cls):
                 ch = _struct_char(typ)
 
                 def one(ch=ch, n=n, variant=variant):

@@ -228,7 +228,7 @@ class GcsEndpoint:
         st = self.link.stats
         return {"datagrams": st.datagrams, "messages": st.messages, "bad_datagrams": st.bad_datagrams,
                 "unknown_msgid": st.unknown, "ignored": self.ignored, "refused": dict(self.refused),
-                "peers_refused": st.peers_refused, "send_errors": st.send_errors,
+                "oversized": st.oversized, "peers_refused": st.peers_refused, "send_errors": st.send_errors,
                 "signing": self.signing.enabled}
 
     # ---- status, streams, events ---------------------------------------------------------------------

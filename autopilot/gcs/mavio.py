@@ -15,9 +15,11 @@ ground stations that heartbeat or command the vehicle), and when every slot is p
 answered (counted in ``stats.peers_refused``): fake source ports can never push a commanding ground station
 out.
 
-Parsing: every datagram is parsed on its own by a reset parser, so a garbage or truncated datagram can never
-swallow the valid message of the next one; within one datagram, if a garbage prefix hides a message the
-parser is restarted at each following start-of-frame byte.
+Parsing: every datagram is framed on its own (``_frames``: start-of-frame byte, length, CRC), so a garbage or
+truncated datagram can never swallow the valid message of the next one, a garbage prefix cannot hide a
+message behind it, and hostile bytes cost a scan, not a parse; only CRC-valid frames reach pymavlink's
+decoder.  A datagram longer than MAX_DATAGRAM (4 kB: fourteen full-size frames) is counted
+(``stats.oversized``) and dropped unparsed.
 """
 
 from __future__ import annotations
@@ -28,12 +30,16 @@ from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
 os.environ["MAVLINK20"] = "1"
+import fastcrc  # noqa: E402  (pymavlink's accelerated CRC dependency)
 from pymavlink import mavutil  # noqa: E402
+
+_crc16 = fastcrc.crc16.mcrf4xx
 
 mavlink: Any = mavutil.mavlink          # the dialect module (MAVLink 2, 'all' = common + ardupilotmega)
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost")
 MAX_PEERS = 8
+MAX_DATAGRAM = 4096
 PEER_EXPIRY_S = 60.0
 _MAGIC = (0xFD, 0xFE)                   # MAVLink 2, MAVLink 1 start-of-frame
 
@@ -73,6 +79,7 @@ class LinkStats:
         self.unknown = 0             # messages with an id this dialect does not know
         self.send_errors = 0
         self.peers_refused = 0       # new senders not answered: every peer slot held by a protected peer
+        self.oversized = 0           # datagrams over MAX_DATAGRAM, dropped unparsed
 
 
 class UdpLink:
@@ -121,12 +128,15 @@ class UdpLink:
     def receive(self, max_datagrams: int = 64) -> Iterator[tuple[Any, tuple[str, int]]]:
         for _ in range(max_datagrams):
             try:
-                data, sender = self.sock.recvfrom(4096)
+                data, sender = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:                 # e.g. ICMP port unreachable reported on a later call
                 continue
             self.stats.datagrams += 1
+            if len(data) > MAX_DATAGRAM:
+                self.stats.oversized += 1
+                continue
             self._note_peer(sender)
             msgs = self._parse(data)
             if not msgs:
@@ -168,40 +178,59 @@ class UdpLink:
         dests += [p for p in self.peers if p != self.out]
         self._dests = dests
 
-    def _reset_parser(self) -> None:
-        p = self._rx
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
+    def _frames(self, data: bytes) -> list[bytes]:
+        """The CRC-valid frames in a datagram, found by framing alone (magic, length, CRC with the message's
+        CRC_EXTRA): garbage costs a ``find`` per start-of-frame byte, never a parse.  (pymavlink's own parser
+        makes a bad-data object per garbage byte, and restarting it at every magic byte of a hostile 4 kB
+        datagram cost tens of ms of the control period: a fuzz stream of 300 datagrams/s stalled the flight.)
+        Frames of ids this dialect does not know are counted in ``stats.unknown`` and skipped."""
+        out: list[bytes] = []
+        i, n = 0, len(data)
+        known = mavlink.mavlink_map
+        while i < n:
+            a, b = data.find(b"\xfd", i), data.find(b"\xfe", i)
+            j = a if b < 0 else b if a < 0 else min(a, b)
+            if j < 0:
+                break
+            if data[j] == 0xFD:
+                if n - j < 12:
+                    break
+                plen, hdr = data[j + 1], 10
+                total = 12 + plen + (13 if data[j + 2] & 1 else 0)
+                msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
+            else:
+                if n - j < 8:
+                    break
+                plen, hdr = data[j + 1], 6
+                total = 8 + plen
+                msgid = data[j + 5]
+            if n - j < total:
+                i = j + 1
+                continue
+            cls = known.get(msgid)
+            pend = j + hdr + plen
+            if cls is None:
+                self.stats.unknown += 1
+                i = j + 1
+                continue
+            if _crc16(bytes((cls.crc_extra,)), _crc16(data[j + 1:pend])) != data[pend] | (data[pend + 1] << 8):
+                i = j + 1
+                continue
+            out.append(data[j:j + total])
+            i = j + total
+        return out
 
     def _parse(self, data: bytes) -> list[Any]:
-        start = 0
         good: list[Any] = []
-        while start < len(data):
-            self._reset_parser()
+        for frame in self._frames(data):
             try:
-                msgs = self._rx.parse_buffer(data[start:]) or []
-            except Exception:                 # pymavlink raises a variety of errors on hostile bytes
-                msgs = []
-            found = False
-            for m in msgs:
-                if isinstance(m, mavlink.MAVLink_bad_data):
-                    continue
-                if isinstance(m, mavlink.MAVLink_unknown):
-                    self.stats.unknown += 1
-                    found = True
-                    continue
-                good.append(m)
-                found = True
-            if found:
-                break
-            # nothing valid from here: restart at the next start-of-frame byte
-            nxt = [i for i in (data.find(bytes([b]), start + 1) for b in _MAGIC) if i > 0]
-            if not nxt:
-                break
-            start = min(nxt)
-        self._reset_parser()
+                m = self._rx.decode(bytearray(frame))
+            except Exception:                 # a valid CRC over an undecodable payload: counted as bad
+                continue
+            if isinstance(m, mavlink.MAVLink_unknown):
+                self.stats.unknown += 1
+                continue
+            good.append(m)
         return good
 
     def close(self) -> None:
