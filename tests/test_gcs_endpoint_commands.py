@@ -183,9 +183,10 @@ def test_reposition_long_and_int(rig):
     assert results(rig.collect(20, "COMMAND_ACK")) == [0]
     _, ned, yaw = rig.nav.calls[-1]
     assert ned == pytest.approx((30.0, -40.0, -4.0), abs=0.02) and yaw is None
-    # NaN position: keep the current horizontal position, new height
+    # NaN position: the horizontal part unchanged (NaN to the navigator, which keeps what it flies), new height
     assert results(rig.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, 8.0)) == [0]
-    assert rig.nav.calls[-1][1] == pytest.approx((1.0, 2.0, -8.0))
+    n, e, d = rig.nav.calls[-1][1]
+    assert math.isnan(n) and math.isnan(e) and d == pytest.approx(-8.0)
     rig.nav.mode = Mode.LOITER
     assert results(rig.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, 8.0)) == [2]
 

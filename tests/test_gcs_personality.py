@@ -118,7 +118,7 @@ def test_guided_mission_item_is_a_goto_in_guided_only(rig):
                                   0, 0, 0, 0, 0, 0, 6.0)
     assert rig.wait("MISSION_ACK", steps=50).type == M.MAV_MISSION_ACCEPTED
     _, ned, _ = [c for c in rig.nav.calls if c[0] == "reposition"][-1]
-    assert ned == pytest.approx((1.0, 2.0, -6.0))
+    assert math.isnan(ned[0]) and math.isnan(ned[1]) and ned[2] == pytest.approx(-6.0)   # horizontal: unchanged
 
 
 def test_body_frame_targets_rotate_with_heading(rig):

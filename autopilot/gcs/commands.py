@@ -211,8 +211,10 @@ class CommandHandler:
         return self.nav.change_speed(float(cmd.p2))
 
     def _reposition(self, cmd: Cmd) -> Result:
-        st = self.nav.status()
-        n, e, d = (float(v) for v in st.position_ned)
+        """NaN lat/lon or altitude: that part unchanged, passed on as NaN for the navigator to fill from what it
+        flies (the goto or takeoff under way, else its reference) -- not from the estimate, which would turn
+        an altitude-less goto during a takeoff into a ground-height target."""
+        n = e = d = math.nan
         home = self.home()
         if not (_nan(cmd.lat) or _nan(cmd.lon)):
             if not (-90.0 <= cmd.lat <= 90.0 and -180.0 <= cmd.lon <= 180.0):
