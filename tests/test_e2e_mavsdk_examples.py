@@ -28,7 +28,15 @@ from e2e_helpers import Sitl, Truth, horiz
 
 mavsdk_grpc = pytest.importorskip("mavsdk_grpc")
 from mavsdk_grpc import System  # noqa: E402
-from mavsdk_grpc.geofence import Circle, FenceType, GeofenceData, Point, Polygon  # noqa: E402
+from mavsdk_grpc.geofence import (  # noqa: E402
+    Circle,
+    FenceType,
+    GeofenceData,
+    GeofenceError,
+    GeofenceResult,  # noqa: E402
+    Point,
+    Polygon,
+)
 from mavsdk_grpc.mission import MissionItem, MissionPlan  # noqa: E402
 from mavsdk_grpc.offboard import PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk_grpc.telemetry import FixType, FlightMode  # noqa: E402
@@ -171,7 +179,16 @@ def test_telemetry_geofence_mission_raw_and_offboard_mode(tmp_path):
             poly = Polygon([Point(lat - 0.0001, lon - 0.0001), Point(lat + 0.0001, lon - 0.0001),
                             Point(lat + 0.0001, lon + 0.0001), Point(lat - 0.0001, lon + 0.0001)],
                            FenceType.INCLUSION)
-            await d.geofence.upload_geofence(GeofenceData([poly], [Circle(Point(0, 0), 0, FenceType.INCLUSION)]))
+            try:
+                await d.geofence.upload_geofence(GeofenceData([poly], [Circle(Point(0, 0), 0, FenceType.INCLUSION)]))
+                got["fence_client_refused"] = False
+            except GeofenceError as exc:
+                # mavsdk_server 4.0.5 (mavsdk-grpc) refuses a radius-0 circle itself, before any message is sent
+                # (the published example uploads fine with mavsdk 3.17.4's server, measured); the vehicle's
+                # own acceptance of the "no circle" item is tested at the protocol level
+                assert exc._result.result == GeofenceResult.Result.INVALID_ARGUMENT
+                got["fence_client_refused"] = True
+                await d.geofence.upload_geofence(GeofenceData([poly], []))
             # mission_raw.py
             from mavsdk_grpc import mission_raw
             items = [mission_raw.MissionItem(0, 3, 16, 1, 1, 0, 10, 0, float("nan"), int(47.40271757 * 10**7),
