@@ -24,7 +24,10 @@ What it flies:
 Parameters (with ``--gcs``): the vehicle's MAVLink parameter table (``autopilot.params``) is loaded from
 ``--params FILE`` (else ``DIR/params.parm`` under ``--log DIR``) at start, before the controller, the estimator
 and the navigator are built from it, and written back on every accepted PARAM_SET and on
-MAV_CMD_PREFLIGHT_STORAGE (p1 = 1).  A bad parameter file or GCS address is a one-line error, exit 2.
+MAV_CMD_PREFLIGHT_STORAGE (p1 = 1); the accepted missions (mission, fence, rally) are kept beside it
+(``mission_file``) and restored at start.  Every write is atomic with the previous good copy kept as
+``FILE.bak`` (``autopilot.persist``); a truncated or corrupt file at start is refused with one line and the
+``.bak`` used.  A bad parameter file (and no good ``.bak``) or GCS address is a one-line error, exit 2.
 
 Exit status: 0 when the run ended normally (landed after ``--check``, or the simulator ended the run),
 1 with ``error: autopilot: <reason>`` when the link is lost or the check fails, 2 for a bad flag.
@@ -121,15 +124,29 @@ def param_file(args) -> str | None:
     return None
 
 
+def mission_file(args) -> str | None:
+    """Where the stored missions (mission, fence, rally) live, beside the parameters: ``DIR/mission.json``
+    under ``--log DIR``, ``STEM.mission.json`` beside ``--params STEM.parm``; else nowhere (memory only)."""
+    from pathlib import Path
+
+    if args.params:
+        p = Path(args.params)
+        return str(p.with_name(p.stem + ".mission.json"))
+    if args.log:
+        return str(Path(args.log) / "mission.json")
+    return None
+
+
 def make_store(args, gains):
     """The vehicle's parameter table (GCS endpoint, navigator, EKF, controller gains ``gains``), with the
     parameter file loaded when there is one (a ParamFileError, all or nothing, is a one-line exit 2)."""
     from .params import vehicle_param_store
+    from .persist import load_params
 
     store = vehicle_param_store(gains=gains, controller=args.controller, vehicle=args.vehicle)
     path = param_file(args)
     if path is not None:
-        n = store.load(path)       # a missing file is fine: it is created at the first change
+        n = load_params(store, path)    # a missing file is fine (created at the first change); a bad one: .bak
         print(f"autopilot: parameters: {path} ({n} values loaded)", file=sys.stderr, flush=True)
     return store
 
@@ -148,11 +165,14 @@ def gain_overrides_to_store(store, items: list[str]) -> None:
                     raise AutopilotError(f"--gain {item}: {ch.reason}")
 
 
-def make_gcs(address: str, core, instance: int, home, store, rebuild_controller, signing_key: str | None = None):
+def make_gcs(address: str, core, instance: int, home, store, rebuild_controller, signing_key: str | None = None,
+             missions: str | None = None):
     """The GCS endpoint and the navigator it commands (issue 8), every parameter owner bound to ``store``:
     the navigator (``nav``, in force at once), the controller gains (``gains``: a new controller while
     disarmed, refused while armed) and the estimator (``ekf``: saved, in force at the next start, as the
-    filter is initialised once on the launch pad).  Returns (endpoint, guidance)."""
+    filter is initialised once on the launch pad).  ``missions``: the mission file (``autopilot.persist``),
+    restored into the navigator now and rewritten on every accepted upload or clear.  Returns (endpoint,
+    guidance)."""
     try:
         from .gcs.endpoint import GcsEndpoint
         from .gcs.mavio import mavlink
@@ -181,6 +201,10 @@ def make_gcs(address: str, core, instance: int, home, store, rebuild_controller,
             if spec.component == "ekf":
                 gcs.announce(mavlink.MAV_SEVERITY_NOTICE, f"{spec.name}: saved, applies at the next start")
         store.on_change(ekf_note)
+    if missions is not None:
+        from .persist import attach_missions
+
+        attach_missions(nav, missions)
     return gcs, nav
 
 
@@ -244,7 +268,8 @@ def run(args) -> int:
     gcs = None
     if args.gcs:
         gcs, guidance = make_gcs(args.gcs, core, args.instance, home, store,
-                                 lambda g: make_controller(args.controller, model, g), args.signing_key)
+                                 lambda g: make_controller(args.controller, model, g), args.signing_key,
+                                 missions=mission_file(args))
         core.guidance = guidance
     link = HilLink(port=BASE_PORT + args.instance, sysid=1 + args.instance,
                    connect_timeout_s=args.connect_timeout, link_timeout_s=args.link_timeout,

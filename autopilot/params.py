@@ -30,7 +30,6 @@ import logging
 import math
 import os
 import struct
-import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,8 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 NAME_MAX = 16
+FILE_HEADER = "# mars vehicle parameters, format 2: NAME,VALUE (units and ranges: mars-gcs params list)"
+FILE_END = "# end: "              # "# end: N parameters" (ParamStore.save)
 
 # word abbreviations for derived names (keep them readable and <= 16 characters)
 _ABBREV = {
@@ -163,6 +164,7 @@ class ParamStore:
         self._components: dict[str, Any] = {}
         self._listeners: list[Callable[[ParamSpec, float], None]] = []
         self.path: Path | None = None     # where changes are saved (set by load)
+        self.disk_good = False            # the file at ``path`` is known good: a save may keep it as .bak
 
     # ---- assembly ------------------------------------------------------------------------------------
     def add_component(self, key: str, obj: Any, prefix: str = "",
@@ -316,18 +318,21 @@ class ParamStore:
 
     # ---- files ---------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
-        """Write every parameter as ``NAME,VALUE`` (MAVProxy/ArduPilot .parm), atomically."""
+        """Write every parameter as ``NAME,VALUE`` (MAVProxy/ArduPilot .parm) between a header line and an end
+        line ``# end: N parameters`` (MAVProxy reads both as comments; a file that starts with the header and
+        lacks the end line is truncated and refused by :meth:`load`), atomically and durably, the previous
+        good file kept as ``FILE.bak`` (``autopilot.persist.write_atomic``)."""
+        from .persist import write_atomic
+
         path = Path(path)
-        lines = ["# mars vehicle parameters: NAME,VALUE (units and ranges: mars-gcs params list)"]
+        lines = [FILE_HEADER]
         lines += [f"{s.name},{self._values[i]:.9g}" for i, s in enumerate(self._specs)]
-        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write("\n".join(lines) + "\n")
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        lines.append(f"{FILE_END}{len(self._specs)} parameters")
+        data = ("\n".join(lines) + "\n").encode()
+        same = self.path is not None and Path(path) == Path(self.path)
+        write_atomic(path, data, backup=same and self.disk_good)
+        if same:
+            self.disk_good = True
 
     def load(self, path: str | os.PathLike, missing_ok: bool = True) -> int:
         """Load ``NAME,VALUE`` (or ``NAME VALUE``) lines; ``#`` starts a comment.  All or nothing: on any bad
@@ -343,6 +348,7 @@ class ParamStore:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
             raise ParamFileError(f"{path}: cannot read parameter file ({exc})") from None
+        _check_end_line(path, text)
         pending: dict[str, float] = {}
         for lineno, raw in enumerate(text.splitlines(), 1):
             line = raw.split("#", 1)[0].strip()
@@ -392,7 +398,26 @@ class ParamStore:
                     cb(self._specs[i], old[i])
             raise ParamFileError(f"{path}: {self._specs[i].name} refused: {exc}") from None
         self.path = path
+        self.disk_good = True
         return len(pending)
+
+
+def _check_end_line(path: Path, text: str) -> None:
+    """A file this store wrote (it starts with the header line) must end with the end line counting its
+    ``NAME,VALUE`` lines: else it is truncated.  Values edited by hand keep it valid; files written by others
+    (MAVProxy, by hand: no header line) are taken as they are.  An empty file is refused."""
+    if not text.strip() or (FILE_HEADER.startswith(text.strip()) and len(text) <= len(FILE_HEADER)):
+        raise ParamFileError(f"{path}: empty or truncated parameter file")
+    if not text.startswith(FILE_HEADER):
+        return
+    lines = [ln.strip() for ln in text.splitlines()]
+    last = next((ln for ln in reversed(lines) if ln), "")
+    if not text.endswith("\n") or not last.startswith(FILE_END):
+        raise ParamFileError(f"{path}: truncated parameter file (no '{FILE_END.strip()}' line)")
+    n = sum(1 for ln in lines if ln.split("#", 1)[0].strip())
+    if last != f"{FILE_END}{n} parameters":
+        raise ParamFileError(f"{path}: truncated or corrupt parameter file ({n} values, the end line says "
+                             f"{last[len(FILE_END):]!r}; a file edited by hand loads once its first line is removed)")
 
 
 def _replace_paths(obj: Any, changes: dict[tuple[str, ...], float]) -> Any:
