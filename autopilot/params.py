@@ -336,7 +336,9 @@ class ParamStore:
 
     def load(self, path: str | os.PathLike, missing_ok: bool = True) -> int:
         """Load ``NAME,VALUE`` (or ``NAME VALUE``) lines; ``#`` starts a comment.  All or nothing: on any bad
-        line a :class:`ParamFileError` naming the file and line is raised and no value is changed.  Remembers
+        line a :class:`ParamFileError` naming the file and line is raised and no value is changed; so it is for
+        an empty file and for a file :meth:`save` wrote (its header line) without its end line (truncated).
+        (``autopilot.persist.load_params`` falls back to ``FILE.bak``.)  Remembers
         ``path`` so later changes are saved there.  Returns how many values were applied."""
         path = Path(path)
         if not path.exists():

@@ -122,7 +122,7 @@ def test_200_kills_mid_write_leave_every_file_old_or_new(tmp_path):
     version being written to it or the one before (its .bak: the one before or the one before that), and no
     restart ever needs the .bak."""
     rng = random.Random(SEED)
-    bad, fallbacks, mids = [], 0, 0
+    bad, fallbacks, mids, inside = [], 0, 0, 0
     files = {"p": (tmp_path / "params.parm", _param_k), "m": (tmp_path / "mission.json", _mission_k)}
     disk = {"p": (-1, -1), "m": (-1, -1)}      # (file, .bak) versions seen after the last kill (-1: none)
     trace: list[list[str]] = []
@@ -151,6 +151,7 @@ def test_200_kills_mid_write_leave_every_file_old_or_new(tmp_path):
         fallbacks += int(msgs)
         assert (int(kp), int(km)) == (disk["p"][0], disk["m"][0]), (i, trace[-3:], disk)   # restart loaded them
         mids += len(lines) > 1
+        inside += any(tmp_path.glob(".*.tmp"))               # killed inside a write (its temporary left)
         for f, (path, read) in files.items():
             # a save of v over (file m, .bak b) goes (m, b) -> (v, b) -> (v, m): with S = b, m, then the
             # versions announced since the restart, the file is S[-1] or S[-2] and the .bak S[-2] or S[-3]
@@ -180,12 +181,12 @@ def test_200_kills_mid_write_leave_every_file_old_or_new(tmp_path):
         assert not bad, (trace[-3:], bad[:3])
     elapsed = time.perf_counter() - t0
     last = max(disk["p"][0], disk["m"][0])
-    print(f"\n{KILLS} kills in {elapsed:.1f} s, {written} saves begun, {last + 1} versions, {mids} kills mid-loop, "
+    print(f"\n{KILLS} kills in {elapsed:.1f} s, {written} saves begun, {last + 1} versions, {mids} kills mid-loop, {inside} inside a write, "
           f"corrupt or unexpected files: {len(bad)}, restarts that needed the .bak: {fallbacks}")
     assert not bad, bad[:5]
     assert fallbacks == 0
     assert last > KILLS // 2, "the child wrote too few versions to test anything"
-    assert mids > KILLS // 2
+    assert mids > KILLS // 2 and inside > KILLS // 10
 
 
 # ---- corrupt or truncated files at start ----------------------------------------------------------------
