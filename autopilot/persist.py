@@ -77,6 +77,16 @@ def _tmp_name(path: Path, tag: str) -> Path:
     return Path(tmp)
 
 
+def _mode_for(path: Path) -> int:
+    """The file's current permission bits, else what ``open`` would give a new file (0666 less the umask)."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except OSError:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 def write_atomic(path: str | os.PathLike, data: bytes, backup: bool = True) -> None:
     """Replace ``path`` by ``data`` atomically and durably; with ``backup`` the current file (when there is one)
     becomes ``path.bak`` once the new one is in place.  Pass ``backup=False`` when the current file is not
@@ -86,6 +96,7 @@ def write_atomic(path: str | os.PathLike, data: bytes, backup: bool = True) -> N
     fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{path.name}.", suffix=".tmp")
     link: Path | None = None
     try:
+        os.fchmod(fd, _mode_for(path))         # mkstemp's 0600 would make the file private
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

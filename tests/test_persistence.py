@@ -377,3 +377,14 @@ def test_mission_file_lives_beside_the_parameters():
     assert mission_file(a) == "/x/run/mission.json"
     assert mission_file(types.SimpleNamespace(params="/y/v1.parm", log="/x")) == "/y/v1.mission.json"
     assert mission_file(types.SimpleNamespace(params=None, log=None)) is None
+
+
+def test_saved_files_keep_their_permissions(tmp_path):
+    path = _two_param_versions(tmp_path)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask          # not mkstemp's private 0600
+    path.chmod(0o640)
+    s = vehicle_param_store()
+    persist.load_params(s, path)
+    assert s.set("WPNAV_SPEED", 1.0).ok and path.stat().st_mode & 0o777 == 0o640
