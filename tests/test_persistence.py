@@ -388,3 +388,36 @@ def test_saved_files_keep_their_permissions(tmp_path):
     s = vehicle_param_store()
     persist.load_params(s, path)
     assert s.set("WPNAV_SPEED", 1.0).ok and path.stat().st_mode & 0o777 == 0o640
+
+
+def test_the_autopilot_process_wiring_restores_and_saves_missions(tmp_path):
+    """``autopilot.__main__``: make_store loads the parameters through load_params (.bak fallback) and make_gcs
+    restores the mission file into the navigator and saves it on every accepted change."""
+    from autopilot.__main__ import make_gcs, make_store
+    from autopilot.control.base import make_controller
+    from autopilot.control.tuning_defaults import default_gains
+    from autopilot.hil_link import build_core
+    from autopilot.hover_model import HoverModel
+
+    args = types.SimpleNamespace(controller="nonlinear", vehicle="ingenuity", params=None, log=str(tmp_path))
+    model = HoverModel.load(args.vehicle)
+
+    def vehicle():
+        store = make_store(args, default_gains(args.controller, args.vehicle))
+        core = build_core(model, make_controller(args.controller, model, store.instance("gains")), None, "ekf",
+                          ekf_params=store.instance("ekf"))
+        return make_gcs("udpin:127.0.0.1:0", core, 48, HOME, store,
+                        lambda g: make_controller(args.controller, model, g), missions=mission_file(args))
+
+    gcs, nav = vehicle()
+    try:
+        assert nav.set_mission(mission_version(5)[0], 0).code == 0
+        assert nav.set_mission(mission_version(5)[1], 1).code == 0
+    finally:
+        gcs.close()
+    assert persist.decode_missions((tmp_path / "mission.json").read_bytes())[0] == mission_version(5)[0]
+    gcs, nav = vehicle()                                   # restarted
+    try:
+        assert nav.mission(0) == mission_version(5)[0] and nav.mission(1) == mission_version(5)[1]
+    finally:
+        gcs.close()
