@@ -177,8 +177,9 @@ def warm_up(process: str, ctx: Context | None = None, strict: bool = False) -> W
     ``strict`` (tests)."""
     if process not in PROCESSES:
         raise ValueError(f"unknown process {process!r}")
-    if process in ("sitl", "inprocess"):
-        import sitl.warmup  # noqa: F401  (registers the plant-side drills)
+    if process in ("sitl", "inprocess") and not any("sitl" in d.processes for d in DRILLS):
+        # the autopilot never imports the simulator (tests/test_shipped_model.py): the caller does
+        raise ValueError(f"warm_up({process!r}): import sitl.warmup first (it registers the plant-side drills)")
     ctx = ctx or Context()
     rep = WarmUpReport(process)
     t0 = time.perf_counter()

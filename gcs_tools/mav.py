@@ -356,17 +356,18 @@ class Vehicle:
             raise GcsError(f"parameter list incomplete: {len(got)} of {count}")
         return {name: value for name, value in (got[i] for i in sorted(got))}
 
-    def param_get(self, name: str, timeout: float = 2.0) -> float:
-        for _ in range(3):
+    def param_get(self, name: str, timeout: float = 2.0, tries: int = 5) -> float:
+        for _ in range(tries):
             self.conn.mav.param_request_read_send(self.sysid, self.compid, name.encode(), -1)
             m = self.recv(("PARAM_VALUE",), timeout, cond=lambda m: m.param_id == name)
             if m is not None:
                 return m.param_value
         raise GcsError(f"no PARAM_VALUE for {name}")
 
-    def param_set(self, name: str, value: float, timeout: float = 2.0) -> float:
-        """Set; returns the value the vehicle reports (unchanged if it refused: GcsError then)."""
-        for _ in range(3):
+    def param_set(self, name: str, value: float, timeout: float = 2.0, tries: int = 5) -> float:
+        """Set; returns the value the vehicle reports (unchanged if it refused: GcsError then).  Resent after
+        ``timeout`` without the PARAM_VALUE echo, ``tries`` times in all."""
+        for _ in range(tries):
             self.conn.mav.param_set_send(self.sysid, self.compid, name.encode(), float(value),
                                          mav.MAV_PARAM_TYPE_REAL32)
             m = self.recv(("PARAM_VALUE",), timeout, cond=lambda m: m.param_id == name)

@@ -543,6 +543,8 @@ def warm_up(cfg: SitlConfig):
     from autopilot.warmup import Context
     from autopilot.warmup import warm_up as run_drills
 
+    from . import warmup  # noqa: F401  (registers the plant-side drills)
+
     return run_drills("sitl", Context(vehicle=cfg.vehicle, sitl_cfg=cfg))
 
 

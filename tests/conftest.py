@@ -27,6 +27,7 @@ _WARMUP = """
 from autopilot.control.tuning_defaults import default_gains
 for c in ("nonlinear", "baseline"):
     default_gains(c, "ingenuity")
+import sitl.warmup  # registers the plant-side drills
 from autopilot import warmup
 warmup.warm_up("inprocess")
 for c in ("nonlinear", "baseline"):

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+import sitl.warmup  # noqa: F401  (registers the plant-side drills)
 from autopilot import warmup as W
 
 rep = W.warm_up("inprocess", W.Context(), strict=True)

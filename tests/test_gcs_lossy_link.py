@@ -103,9 +103,10 @@ def test_mars_gcs_through_20_percent_loss():
             t1 = time.monotonic()
             params = v.params()
             params_s = time.monotonic() - t1
-            assert v.param_set("SR_NAV_HZ", 3.0) == pytest.approx(3.0)
-            assert v.command(176, 1, 4).ok                    # DO_SET_MODE GUIDED
-            assert v.command(400, 1).ok                       # arm
+            # one exchange fails 36 % of the time here (20 % each way): 12 tries leave 1e-5
+            assert v.param_set("SR_NAV_HZ", 3.0, timeout=0.5, tries=12) == pytest.approx(3.0)
+            assert v.command(176, 1, 4, timeout=0.5, retries=11).ok      # DO_SET_MODE GUIDED
+            assert v.command(400, 1, timeout=0.5, retries=11).ok         # arm
         finally:
             v.close() if hasattr(v, "close") else v.conn.close()
     assert [i.command for i in rig.nav.missions[0]] == [i.command for i in items]
