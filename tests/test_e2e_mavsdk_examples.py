@@ -299,7 +299,8 @@ def test_mission(tmp_path):
 @pytest.mark.slow
 def test_offboard_position_ned(tmp_path):
     """offboard_position_ned.py: (0,0,-5), (5,0,-5) facing east, (5,10,-5), (0,10,0) facing south -- the last one
-    is the ground: the vehicle lands there -- then offboard stop."""
+    is the ground: the vehicle flies there and lands -- then offboard stop (MAVSDK: HOLD = LOITER), which holds
+    the landing where it is, as asked.  Then (test plumbing) land, to see where it comes down."""
     seen = {}
 
     async def example(port):
@@ -312,18 +313,24 @@ def test_offboard_position_ned(tmp_path):
                                    ("east", (5.0, 10.0, -5.0, 90.0), 15), ("down", (0.0, 10.0, 0.0, 180.0), 10)):
                 await d.offboard.set_position_ned(PositionNedYaw(*sp))
                 await sleep(secs)
-                seen[name] = (await first(d.telemetry.position_velocity_ned())).position
+                pv = await first(d.telemetry.position_velocity_ned())
+                seen[name] = (pv.position, pv.velocity)
             try:
                 await d.offboard.stop()
             except Exception as exc:          # the example prints the error and ends
                 seen["stop_error"] = str(exc)
+            seen["after_stop"] = await wait_until(d.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD,
+                                                  "HOLD", 5)
+            await d.action.land()
             await landed_and_disarmed(d, 60)
 
     with sitl(tmp_path) as s:
         run(example(s.port), 380)
     for name, want in (("up", (0, 0, -5)), ("north", (5, 0, -5)), ("east", (5, 10, -5))):
-        p = seen[name]
+        p, _ = seen[name]
         assert math.dist((p.north_m, p.east_m, p.down_m), want) < 0.5, (name, p)
+    p, v = seen["down"]                      # 10 s after the ground target: over it, on the way down
+    assert math.hypot(p.north_m - 0.0, p.east_m - 10.0) < 0.5 and p.down_m > -4.9 and v.down_m_s > 0.1, (p, v)
     truth = Truth.load(s.tlog)
     assert horiz(truth.final(), (0.0, 10.0)) < 0.5 and truth.final()[2] > -0.25
 
@@ -345,7 +352,8 @@ def test_offboard_velocity_ned(tmp_path):
                                   ("down", (0, 0, 1.0, 0), 4)):
                 await d.offboard.set_velocity_ned(VelocityNedYaw(*map(float, v)))
                 await sleep(secs)
-                seen[name] = (await first(d.telemetry.position_velocity_ned())).position
+                pv = await first(d.telemetry.position_velocity_ned())
+                seen[name], seen[name + "_v"] = pv.position, pv.velocity
             try:
                 await d.offboard.stop()
             except Exception as exc:
@@ -353,8 +361,10 @@ def test_offboard_velocity_ned(tmp_path):
 
     with sitl(tmp_path) as s:
         run(example(s.port), 300)
-    assert seen["up"].down_m < -3.0                               # climbed (from the ground, 4 s at <= 2 m/s)
+    assert seen["up_v"].down_m_s < -1.5                 # ... and still climbing at ~2 m/s
+    assert seen["up"].down_m < -1.0                     # 4 s from the ground: 2 s spin-up, then climbing at 2 m/s
     assert seen["north"].north_m - seen["up"].north_m > 5.0
     assert seen["west"].east_m - seen["south"].east_m < -5.0
-    assert seen["east"].east_m - seen["west"].east_m > 5.0
+    # a full reversal (W 2 m/s -> E 2 m/s): at GUID_ACCEL 1.5 m/s^2 the turn-around eats ~2.7 s of the 4 s leg
+    assert seen["east"].east_m - seen["west"].east_m > 1.0 and seen["east_v"].east_m_s > 1.5
     assert seen["down"].down_m - seen["turn"].down_m > 2.5        # descending at ~1 m/s
