@@ -10,7 +10,9 @@ that); stray temporaries (``.FILE.*.tmp``) are removed at the next start.
 
 At start a file that does not pass its checks (truncated, checksum mismatch, unparsable, refused by its
 owner) is refused with one line on stderr and ``FILE.bak`` is used if it passes; else the parameters stop
-the start (the one-line error of a bad parameter file, exit 2) and the missions start empty.
+the start (the one-line error of a bad parameter file, exit 2) and the missions start empty.  (A parameter
+file written by someone else, without the vehicle's header line, that does not load is the user's mistake:
+the one-line error, exit 2, whatever the ``.bak``.)
 
 The mission file (``mission.json`` beside the parameter file), UTF-8 JSON::
 
@@ -144,9 +146,11 @@ def _say(log: TextIO | None, text: str) -> None:
 # ---- parameters -----------------------------------------------------------------------------------------
 
 def load_params(store, path: str | os.PathLike, log: TextIO | None = None) -> int:
-    """``store.load(path)``, falling back to ``path.bak`` when the file is refused (one line on ``log``, stderr by
-    default).  Raises the file's ``ParamFileError`` when neither is good (a missing file is not an error: the
-    parameters start at their defaults).  Afterwards changes are saved to ``path``; its ``.bak`` is replaced
+    """``store.load(path)``, falling back to ``path.bak`` when the file is refused as damaged (one line on
+    ``log``, stderr by default): a file the vehicle wrote (its header line) that does not load, an empty or
+    unreadable one.  A file someone else wrote (no header: MAVProxy, by hand) with a bad line is the user's
+    mistake, not damage: its ``ParamFileError`` is raised as when neither file is good (a missing file is not
+    an error: the parameters start at their defaults).  Afterwards changes are saved to ``path``; its ``.bak`` is replaced
     only by a file known good.  Returns how many values were applied."""
     from .params import ParamFileError
 
@@ -157,7 +161,7 @@ def load_params(store, path: str | os.PathLike, log: TextIO | None = None) -> in
     except ParamFileError as exc:
         first = exc
     bak = bak_path(path)
-    if not bak.exists():
+    if not bak.exists() or not _damaged_own_file(path):
         raise first
     try:
         n = store.load(bak)
@@ -168,6 +172,16 @@ def load_params(store, path: str | os.PathLike, log: TextIO | None = None) -> in
     store.path = path
     store.disk_good = False          # the next save does not rotate the bad file into .bak
     return n
+
+
+def _damaged_own_file(path: Path) -> bool:
+    from .params import FILE_HEADER
+
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError):
+        return True
+    return not text.strip() or text.startswith(FILE_HEADER) or FILE_HEADER.startswith(text.strip())
 
 
 # ---- missions -------------------------------------------------------------------------------------------

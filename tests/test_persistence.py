@@ -421,3 +421,14 @@ def test_the_autopilot_process_wiring_restores_and_saves_missions(tmp_path):
         assert nav.mission(0) == mission_version(5)[0] and nav.mission(1) == mission_version(5)[1]
     finally:
         gcs.close()
+
+
+def test_a_hand_written_bad_parameter_file_is_the_error_not_damage(tmp_path):
+    """No header line: written by the user (or MAVProxy), so a bad line is their mistake, reported (exit 2 at
+    the process level), not replaced by the .bak."""
+    path = _two_param_versions(tmp_path)
+    path.write_text("WPNAV_SPEED,1.5\nWPNAV_SPEED oops\n")
+    log = io.StringIO()
+    with pytest.raises(ParamFileError, match=r"params.parm:2: WPNAV_SPEED: 'oops' is not a number"):
+        persist.load_params(vehicle_param_store(), path, log=log)
+    assert log.getvalue() == ""
