@@ -32,9 +32,9 @@ def free_port() -> int:
 class Serviced:
     """An endpoint serviced from a thread until stopped."""
 
-    def __init__(self, nav: FakeNav, port: int):
+    def __init__(self, nav: FakeNav, port: int, store=None):
         self.nav = nav
-        self.ep = GcsEndpoint(nav, gcs_store(), out=f"udp:127.0.0.1:{port}")
+        self.ep = GcsEndpoint(nav, store if store is not None else gcs_store(), out=f"udp:127.0.0.1:{port}")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self.error: BaseException | None = None

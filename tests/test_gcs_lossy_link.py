@@ -7,17 +7,14 @@ navigator and the vehicle's parameter table without gains (GCS, navigator, EKF: 
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
-import threading
 import time
 
 import pytest
 from lossy_proxy import LossyProxy
-from test_gcs_endpoint_clients import HOME, OFFSETS, _mavproxy, free_port, wait_for
+from mavproxy_driver import MavProxy, mavproxy_exe
+from test_gcs_endpoint_clients import HOME, OFFSETS, Serviced, free_port, wait_for
 from test_gcs_endpoint_harness import FakeNav
 
-from autopilot.gcs import GcsEndpoint
 from autopilot.gcs.settings import GcsParams
 from autopilot.params import ParamStore
 from autopilot.vehicle_api import Mode
@@ -38,38 +35,25 @@ def lossy_store() -> ParamStore:
 
 
 class Lossy:
-    """Endpoint (fake navigator) -> proxy -> a ground station listening on ``gcs_port``."""
+    """Endpoint (fake navigator, serviced at real time) -> proxy -> a ground station listening on ``gcs_port``."""
 
     def __init__(self, seed: int):
         self.nav = FakeNav()
         self.store = lossy_store()
         self.gcs_port = free_port()
         self.proxy = LossyProxy(self.gcs_port, loss=LOSS, seed=seed)
-        self.ep = GcsEndpoint(self.nav, self.store, out=f"udp:127.0.0.1:{self.proxy.vehicle_port}")
-        self._stop = threading.Event()
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        t = 0
-        try:
-            while not self._stop.is_set():
-                t += 2000
-                self.ep.service(t)
-                time.sleep(0.002)
-        except BaseException as exc:
-            self.error = exc
+        self.serviced = Serviced(self.nav, self.proxy.vehicle_port, store=self.store)
+        self.ep = self.serviced.ep
 
     def __enter__(self) -> Lossy:
-        self._thread.start()
+        self.serviced.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self.ep.close()
-        self.proxy.close()
-        assert self.error is None, self.error
+        try:
+            self.serviced.__exit__(*exc)
+        finally:
+            self.proxy.close()
         assert self.proxy.counts["dropped"] > 0.1 * self.proxy.counts["in"]      # the link really was lossy
 
 
@@ -147,51 +131,29 @@ def test_pymavlink_script_with_the_spec_retries():
 
 @pytest.mark.slow         # ~25 s
 def test_mavproxy_through_20_percent_loss(tmp_path):
-    exe = _mavproxy()
-    if exe is None:
+    if mavproxy_exe() is None:
         pytest.skip("mavproxy.py not installed")
     lines = ["QGC WPL 110"] + [f"{i.seq}\t{i.current}\t{i.frame}\t{i.command}\t0\t{i.param2}\t0\t0\t"
                                f"{i.lat:.8f}\t{i.lon:.8f}\t{i.alt:.2f}\t1" for i in mission_items()]
     (tmp_path / "m.txt").write_text("\n".join(lines) + "\n")
-    with Lossy(seed=3) as rig:
-        proc = subprocess.Popen(
-            [sys.executable, exe, f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--cmd=set param_ftp 0",
-             "--no-state"], cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True)
-        output: list[str] = []
-        reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
-        reader.start()
-
-        def say(cmd: str) -> None:
-            proc.stdin.write(cmd + "\n")
-            proc.stdin.flush()
-
-        try:
-            assert wait_for(lambda: any("online system 1" in x for x in output), 60.0), "".join(output[-10:])
-            assert wait_for(lambda: any(f"Received {len(rig.store)} parameters" in x for x in output), 90.0), \
-                "".join(output[-10:])
-            # MAVProxy stops answering requests once it has sent the last item, so when that one is lost the
-            # vehicle cancels (old mission kept, never a partial one) and the user loads again, as one would
-            for _attempt in range(4):
-                n_cancel = sum("OPERATION_CANCELLED" in x for x in output)
-                say("wp load m.txt")
-                if wait_for(lambda n=n_cancel: len(rig.nav.missions[0]) == len(lines) - 1
-                            or sum("OPERATION_CANCELLED" in x for x in output) > n, 60.0):
-                    if len(rig.nav.missions[0]) == len(lines) - 1:
-                        break
-                assert rig.nav.missions[0] == [], "a partial mission was stored"
-            assert len(rig.nav.missions[0]) == len(lines) - 1, "".join(output[-20:])
-            say("param set SR_NAV_HZ 3")
-            assert wait_for(lambda: rig.store.get("SR_NAV_HZ") == 3.0, 30.0)
-            say("mode GUIDED")
-            assert wait_for(lambda: rig.nav.mode == Mode.GUIDED, 30.0)
-        finally:
-            try:
-                proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
-            reader.join(5.0)
+    with Lossy(seed=3) as rig, MavProxy(rig.gcs_port, tmp_path) as mp:
+        assert wait_for(lambda: mp.printed("online system 1"), 60.0), mp.tail(10)
+        assert wait_for(lambda: mp.printed(f"Received {len(rig.store)} parameters"), 90.0), mp.tail(10)
+        # MAVProxy stops answering requests once it has sent the last item, so when that one is lost the
+        # vehicle cancels (old mission kept, never a partial one) and the user loads again, as one would
+        for _attempt in range(4):
+            n_cancel = mp.count("OPERATION_CANCELLED")
+            mp.say("wp load m.txt")
+            if wait_for(lambda n=n_cancel: len(rig.nav.missions[0]) == len(lines) - 1
+                        or mp.count("OPERATION_CANCELLED") > n, 60.0):
+                if len(rig.nav.missions[0]) == len(lines) - 1:
+                    break
+            assert rig.nav.missions[0] == [], "a partial mission was stored"
+        assert len(rig.nav.missions[0]) == len(lines) - 1, mp.tail(20)
+        mp.say("param set SR_NAV_HZ 3")
+        assert wait_for(lambda: rig.store.get("SR_NAV_HZ") == 3.0, 30.0)
+        mp.say("mode GUIDED")
+        assert wait_for(lambda: rig.nav.mode == Mode.GUIDED, 30.0)
 
 
 @pytest.mark.slow         # ~11 s
@@ -213,10 +175,22 @@ def test_mavsdk_through_20_percent_loss():
                 items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=5.0,
                                          speed_m_s=1.0, is_fly_through=False, acceptance_radius_m=0.5))
             mission = Mission(system)
-            mission.upload_mission(MissionPlan(items))
+            # MAVSDK waits for the final MISSION_ACK without resending the last item, so a lost final ACK
+            # (20 % here) fails its upload with TIMEOUT although the vehicle has the mission: a user retries
+            for attempt in range(4):
+                try:
+                    mission.upload_mission(MissionPlan(items))
+                    break
+                except Exception as exc:                 # MissionError(TIMEOUT)
+                    assert "TIMEOUT" in str(exc) and attempt < 3, exc
             got = mission.download_mission()
             params = Param(system).get_all_params()
-            Action(system).arm()
+            for attempt in range(4):                     # MAVSDK's own command retries are few for 20 % loss
+                try:
+                    Action(system).arm()
+                    break
+                except Exception as exc:                 # ActionError(TIMEOUT)
+                    assert "TIMEOUT" in str(exc) and attempt < 3, exc
         finally:
             drone.destroy() if hasattr(drone, "destroy") else None
     assert len([i for i in rig.nav.missions[0] if i.command == 16]) == 4
