@@ -89,16 +89,17 @@ def _mode_for(path: Path) -> int:
         return 0o666 & ~mask
 
 
-def write_atomic(path: str | os.PathLike, data: bytes, backup: bool = True) -> None:
+def write_atomic(path: str | os.PathLike, data: bytes, backup: bool = True, mode: int | None = None) -> None:
     """Replace ``path`` by ``data`` atomically and durably; with ``backup`` the current file (when there is one)
     becomes ``path.bak`` once the new one is in place.  Pass ``backup=False`` when the current file is not
-    known to be good (a good ``.bak`` is never replaced by a bad file)."""
+    known to be good (a good ``.bak`` is never replaced by a bad file).  ``mode``: the permission bits (default:
+    the file's own, else 0666 less the umask)."""
     path = Path(path)
     d = path.parent
     fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{path.name}.", suffix=".tmp")
     link: Path | None = None
     try:
-        os.fchmod(fd, _mode_for(path))         # mkstemp's 0600 would make the file private
+        os.fchmod(fd, _mode_for(path) if mode is None else mode)   # not mkstemp's 0600 unless asked
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import os
 import struct
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -61,21 +59,9 @@ def read_key_file(path: str | Path) -> bytes:
 
 def write_key_file(path: str | Path, key: bytes) -> None:
     """Replace FILE with ``key`` (hex), readable by the owner only, atomically (old or new, never half)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
-    try:
-        os.fchmod(fd, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(key.hex() + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from ..persist import write_atomic
+
+    write_atomic(path, (key.hex() + "\n").encode("ascii"), backup=False, mode=0o600)
 
 
 def signing_time(epoch_s: float) -> int:
