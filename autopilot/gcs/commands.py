@@ -256,7 +256,8 @@ class CommandHandler:
     def _storage(self, cmd: Cmd) -> Result:
         """PREFLIGHT_STORAGE p1: 1 write every parameter to the store's file now, 0 read them back from it (all
         or nothing); 2 (reset to defaults) is not supported.  p2 (mission storage) and the rest are ignored:
-        missions live in memory only.  (Accepted PARAM_SETs are also written at once, as ArduPilot does.)"""
+        accepted missions are written at once by the autopilot process (``autopilot.persist``), as accepted
+        PARAM_SETs are (as ArduPilot does)."""
         from ..params import ParamFileError
 
         store = self.params
