@@ -31,7 +31,7 @@ def ticks_needed(sp) -> int:
 
 
 def _plant_side(ctx: Context):
-    from .hil import SitlConfig, build_plant_side
+    from .plantconfig import SitlConfig, build_plant_side
 
     cfg = ctx.sitl_cfg if ctx.sitl_cfg is not None else SitlConfig(vehicle=ctx.vehicle)
     side, x0, _duration, _keep = build_plant_side(dataclasses.replace(cfg, record=None, log_dir=None))

@@ -576,9 +576,19 @@ def test_sitl_ctrl_c_then_sigterm_mid_flight_one_line_and_a_complete_record(tmp_
         _o, err = sim.communicate(timeout=EXIT_S + 5)
         assert sim.returncode == 130, err
         _one_quiet_line(err, "sitl")
-        tp = M.Parser()
-        frames = tp.feed((tmp_path / "flight.tlog").read_bytes())    # the 8-byte stamps count as garbage
-        assert tp.pending() == 0 and sum(f.msgid == M.HIL_SENSOR.msgid for f in frames) >= 300
+        # walk the tlog record by record (8-byte stamp, then one whole frame): a byte-scanning parser can take a
+        # 0xFD inside the last stamp for the start of a frame and report bytes "pending" in a whole file
+        data = (tmp_path / "flight.tlog").read_bytes()
+        i = n_sensor = 0
+        while i < len(data):
+            f = i + 8
+            assert data[f] in (M.MAGIC_V2, M.MAGIC_V1), f"record at {i}: no frame after its stamp"
+            total = 12 + data[f + 1] + (13 if data[f + 2] & 1 else 0) if data[f] == M.MAGIC_V2 else 8 + data[f + 1]
+            frames = M.Parser().feed(data[f:f + total])
+            assert len(frames) == 1, f"record at {i}: not one whole frame"
+            n_sensor += frames[0].msgid == M.HIL_SENSOR.msgid
+            i = f + total
+        assert i == len(data) and n_sensor >= 300
     finally:
         if s is not None:
             s.close()

@@ -113,7 +113,7 @@ def test_the_graph_walk_finds_a_circle():
     run = _graph("sitl")["sitl.scenarios.run"]
     assert "sitl.launch" in run                      # lazy, inside run_scenario: from ..launch import ...
     assert "sitl.scenarios.setup" in run and "sitl.scenarios" not in run   # own package's __init__ not counted
-    assert "sitl.scenarios.setup" in _graph("sitl")["sitl.hil"]
+    assert "sitl.scenarios.setup" in _graph("sitl")["sitl.plantconfig"]   # lazy, in build_plant_side
 
 
 def test_no_import_circle_among_the_sitl_modules():
