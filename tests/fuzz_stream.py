@@ -17,12 +17,18 @@ from pymavlink import mavutil  # noqa: E402
 
 M = mavutil.mavlink
 KINDS = ("random", "bitflip", "truncated", "oversized", "mavlink1", "wrong_sysid", "any_message")
-_CHAR = {"float": "f", "double": "d", "int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H",
-         "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q", "char": "s",
-         "uint8_t_mavlink_version": "B"}
-_LIM = {"b": 127, "B": 255, "h": 2**15 - 1, "H": 2**16 - 1, "i": 2**31 - 1, "I": 2**32 - 1, "q": 2**63 - 1,
-        "Q": 2**64 - 1}
-_CLASSES = sorted(M.mavlink_map.values(), key=lambda c: c.id)
+STRUCT_CHAR = {"float": "f", "double": "d", "int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H",
+               "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q", "char": "s",
+               "uint8_t_mavlink_version": "B"}          # pymavlink field type -> struct format character
+_HI = {"b": 127, "B": 255, "h": 2**15 - 1, "H": 2**16 - 1, "i": 2**31 - 1, "I": 2**32 - 1, "q": 2**63 - 1,
+       "Q": 2**64 - 1}
+MESSAGE_CLASSES = sorted(M.mavlink_map.values(), key=lambda c: c.id)     # every message of the dialect
+
+
+def int_range(ch: str) -> tuple[int, int]:
+    """(lowest, highest) value of the integer struct format character ``ch``."""
+    hi = _HI[ch]
+    return (-hi - 1 if ch in "bhiq" else 0), hi
 
 
 def fields(cls) -> list[tuple[str, str, int]]:
@@ -37,18 +43,17 @@ def _value(rng: random.Random, ch: str, n: int):
         return rng.choice([0.0, 1.0, -1.0, float("nan"), float("inf"), rng.uniform(-1e9, 1e9)])
     if ch == "s":
         return bytes(rng.randrange(256) for _ in range(max(1, n)))
-    hi = _LIM[ch]
-    lo = -hi - 1 if ch in "bhiq" else 0
+    lo, hi = int_range(ch)
     return rng.choice([lo, hi, 0, 1, rng.randint(lo, hi)])
 
 
 def _random_message(rng: random.Random, mav, not_sysid: int) -> bytes | None:
-    cls = rng.choice(_CLASSES)
+    cls = rng.choice(MESSAGE_CLASSES)
     if "target_system" not in cls.fieldnames:
         return None          # a broadcast message of random content could be a real one: keep to addressed
     vals = []
     for name, typ, n in fields(cls):
-        ch = _CHAR[typ]
+        ch = STRUCT_CHAR[typ]
         if name == "target_system":
             vals.append(rng.choice([v for v in (0, 2, 42, 200, 254) if v not in (not_sysid, 0)]))
         elif n and typ != "char":

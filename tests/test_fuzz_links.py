@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from fuzz_stream import fields
+from fuzz_stream import MESSAGE_CLASSES, STRUCT_CHAR, fields, int_range
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_gcs_endpoint_harness import FakeNav, M, Rig
@@ -103,20 +103,16 @@ def _field_value(fmt_char: str, draw):
         return draw(st.binary(min_size=1, max_size=1))
     if fmt_char == "s":
         return draw(st.binary(max_size=16))
-    lo, hi = {"b": (-128, 127), "B": (0, 255), "h": (-2**15, 2**15 - 1), "H": (0, 2**16 - 1),
-              "i": (-2**31, 2**31 - 1), "I": (0, 2**32 - 1), "q": (-2**63, 2**63 - 1), "Q": (0, 2**64 - 1)}[fmt_char]
+    lo, hi = int_range(fmt_char)
     return draw(st.one_of(st.integers(lo, hi), st.sampled_from([lo, hi, 0, 1])))
-
-
-_MSG_CLASSES = sorted(M.mavlink_map.values(), key=lambda c: c.id)
 
 
 @st.composite
 def any_message(draw):
-    cls = draw(st.sampled_from(_MSG_CLASSES))
+    cls = draw(st.sampled_from(MESSAGE_CLASSES))
     values = []
     for name, typ, length in fields(cls):
-        ch = _struct_char(typ)
+        ch = STRUCT_CHAR[typ]
         if name in ("target_system",):
             values.append(draw(st.sampled_from([0, 1, 42])))
         elif length and typ != "char":
@@ -126,12 +122,6 @@ def any_message(draw):
         else:
             values.append(_field_value(ch, draw))
     return cls, values
-
-
-def _struct_char(typ: str) -> str:
-    return {"float": "f", "double": "d", "int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H",
-            "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q", "char": "s",
-            "uint8_t_mavlink_version": "B"}[typ]
 
 
 @FUZZ
@@ -159,14 +149,12 @@ def test_gcs_endpoint_survives_every_message_id_of_the_dialect(rig):
     import random
 
     rnd = random.Random(0)
-    lim = {"b": 127, "B": 255, "h": 2**15 - 1, "H": 2**16 - 1, "i": 2**31 - 1, "I": 2**32 - 1,
-           "q": 2**63 - 1, "Q": 2**64 - 1}
     sent = 0
-    for cls in _MSG_CLASSES:
+    for cls in MESSAGE_CLASSES:
         for variant in ("zero", "max", "random"):
             values = []
             for name, typ, n in fields(cls):
-                ch = _struct_char(typ)
+                ch = STRUCT_CHAR[typ]
 
                 def one(ch=ch, n=n, variant=variant):
                     if ch in "fd":
@@ -174,8 +162,7 @@ def test_gcs_endpoint_survives_every_message_id_of_the_dialect(rig):
                     if ch == "s":
                         return {"zero": b"", "max": b"\xff" * max(1, n), "random": bytes(
                             rnd.randrange(256) for _ in range(max(1, n)))}[variant]
-                    hi = lim[ch]
-                    lo = -hi - 1 if ch in "bhiq" else 0
+                    lo, hi = int_range(ch)
                     return {"zero": 0, "max": hi, "random": rnd.randint(lo, hi)}[variant]
                 if name in ("target_system", "target_component"):
                     values.append(1)
@@ -190,4 +177,4 @@ def test_gcs_endpoint_survives_every_message_id_of_the_dialect(rig):
             rig.raw(buf)
             rig.step(1)
             sent += 1
-    assert sent >= 2.5 * len(_MSG_CLASSES)
+    assert sent >= 2.5 * len(MESSAGE_CLASSES)
