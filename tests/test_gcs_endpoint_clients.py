@@ -60,6 +60,16 @@ class Serviced:
         assert self.error is None, self.error
 
 
+def mavsdk_square(MissionItem) -> list:
+    """The OFFSETS square, 5 m up, as MAVSDK 4.x ``MissionItem`` s (the class passed in: mavsdk is optional)."""
+    items = []
+    for n, e in OFFSETS:
+        lat, lon, _ = HOME.to_geodetic(n, e, 0.0)
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=5.0,
+                                 speed_m_s=1.0, is_fly_through=False, acceptance_radius_m=0.5))
+    return items
+
+
 def wait_for(pred, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -83,13 +93,8 @@ def test_mavsdk_uploads_arms_and_starts_the_mission():
             system = drone.first_autopilot(timeout_s=10.0)
             assert system is not None
             assert wait_for(system.is_connected, 10.0)
-            items = []
-            for n, e in OFFSETS:
-                lat, lon, _ = HOME.to_geodetic(n, e, 0.0)
-                items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=5.0,
-                                         speed_m_s=1.0, is_fly_through=False, acceptance_radius_m=0.5))
             mission = Mission(system)
-            mission.upload_mission(MissionPlan(items))
+            mission.upload_mission(MissionPlan(mavsdk_square(MissionItem)))
             Action(system).arm()
             mission.start_mission()
             assert wait_for(lambda: nav.mode == Mode.AUTO, 5.0)

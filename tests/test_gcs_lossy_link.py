@@ -12,7 +12,7 @@ import time
 import pytest
 from lossy_proxy import LossyProxy
 from mavproxy_driver import MavProxy, mavproxy_exe
-from test_gcs_endpoint_clients import HOME, OFFSETS, Serviced, free_port, wait_for
+from test_gcs_endpoint_clients import HOME, OFFSETS, Serviced, free_port, mavsdk_square, wait_for
 from test_gcs_endpoint_harness import FakeNav
 
 from autopilot.gcs.settings import GcsParams
@@ -169,11 +169,7 @@ def test_mavsdk_through_20_percent_loss():
             assert drone.add_any_connection(f"udpin://127.0.0.1:{rig.gcs_port}") == mavsdk.ConnectionResult.SUCCESS
             system = drone.first_autopilot(timeout_s=30.0)
             assert system is not None and wait_for(system.is_connected, 30.0)
-            items = []
-            for n, e in OFFSETS:
-                lat, lon, _ = HOME.to_geodetic(n, e, 0.0)
-                items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=5.0,
-                                         speed_m_s=1.0, is_fly_through=False, acceptance_radius_m=0.5))
+            items = mavsdk_square(MissionItem)
             mission = Mission(system)
             # MAVSDK waits for the final MISSION_ACK without resending the last item, so a lost final ACK
             # (20 % here) fails its upload with TIMEOUT although the vehicle has the mission: a user retries
