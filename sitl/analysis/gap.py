@@ -63,6 +63,8 @@ formulas); N.A. Bruinsma & M. Steinbuch, Systems & Control Letters 14:287-293, 1
 
 from __future__ import annotations
 
+import functools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +72,7 @@ import scipy.linalg as sla
 
 __all__ = ["gap_metrics", "nugap", "gap", "descriptor_to_ss"]
 
+MAX_ENTRY = 1e150   # |entries| above this square to overflow: refused, not computed through infinities
 GAP_TOL = 1e-7      # absolute bisection tolerance of the directed gaps
 NUGAP_RTOL = 1e-9   # relative tolerance of the Hamiltonian certification of the nu-gap peak
 
@@ -100,7 +103,23 @@ def _as_ss(sys, name: str) -> _SS:
     for x in (A, B, C, D):
         if not np.all(np.isfinite(x)):
             raise ValueError(f"{name}: non-finite entries")
+    big = max(float(np.max(np.abs(x), initial=0.0)) for x in (A, B, C, D))
+    if big > MAX_ENTRY:
+        raise ValueError(f"{name}: entries up to {big:.3g} are too large to compute with (limit {MAX_ENTRY:g}: "
+                         "their squares overflow); rescale the model's units")
     return A, B, C, D
+
+
+def _quiet(fn):
+    """Run ``fn`` without numpy's floating-point warnings: a badly scaled model overflows inside the Riccati
+    and Schur steps, which check their results for finiteness and answer with a ValueError (one line at the
+    command line) -- the intermediate overflow warnings would only be noise in front of it."""
+    @functools.wraps(fn)
+    def quiet(*args, **kwargs):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return fn(*args, **kwargs)
+    return quiet
 
 
 def descriptor_to_ss(M, F, G) -> tuple:
@@ -145,7 +164,10 @@ def _care(A, B, Q, R, S):
         return None
     _, (scale, _) = sla.matrix_balance(Z, permute=False, separate=True)
     Zb = Z / scale[:, None] * scale[None, :]
-    T, U, sdim = sla.schur(Zb, output="real", sort="lhp")
+    try:
+        T, U, sdim = sla.schur(Zb, output="real", sort="lhp")
+    except np.linalg.LinAlgError:     # the ordering failed (eigenvalues too close to the axis to sort)
+        return None
     if sdim != n:
         return None
     ev = np.linalg.eigvals(T[:n, :n]) if n else np.zeros(0)
@@ -425,6 +447,7 @@ def _gap_f(f1: _Factors, f2: _Factors) -> float:
     return float(min(max(_directed_gap(f1, f2, ns), _directed_gap(f2, f1, ns)), 1.0))
 
 
+@_quiet
 def gap_metrics(sys1, sys2, *, freqs=None) -> tuple[float, float]:
     """Return (gap, nugap) between two LTI systems with the same numbers of inputs and outputs.
 
@@ -443,12 +466,14 @@ def gap_metrics(sys1, sys2, *, freqs=None) -> tuple[float, float]:
     return _gap_f(f1, f2), nu
 
 
+@_quiet
 def nugap(sys1, sys2, *, freqs=None) -> float:
     """Vinnicombe nu-gap between sys1 and sys2 (see :func:`gap_metrics`)."""
     f1, f2 = _prepare(sys1, sys2)
     return _nugap_f(f1, f2, freqs)
 
 
+@_quiet
 def gap(sys1, sys2) -> float:
     """Gap metric between sys1 and sys2 (see :func:`gap_metrics`); absolute accuracy 1e-6."""
     f1, f2 = _prepare(sys1, sys2)
