@@ -240,8 +240,8 @@ def gains_cached(controller: str, vehicle: str) -> bool:
 
 
 def run(args) -> int:
-    from .control.base import make_controller
     from .control.gains import override_gains
+    from .control.registry import make_controller
     from .control.tuning_defaults import default_gains
     from .geodesy import Home
     from .guidance.trajectory import Trajectory
@@ -397,8 +397,9 @@ def _parse_home(text: str) -> tuple:
 def main(argv=None) -> int:
     import argparse
 
-    from .control.base import ControllerError, controller_names
+    from .control.base import ControllerError
     from .control.gains import GainError
+    from .control.registry import controller_names
     from .core import FEEDBACKS
     from .gcs.mavio import AddressError
     from .gcs.signing import SigningKeyError, read_key_file

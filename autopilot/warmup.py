@@ -354,7 +354,8 @@ def _drill_controllers(ctx: Context) -> None:
     and inside a minimum-jerk one) and on a setpoint as the navigator makes it."""
     import numpy as np
 
-    from .control.base import Setpoint, make_controller
+    from .control.base import Setpoint
+    from .control.registry import make_controller
     from .core import TrajectoryGuidance, truth_to_state
     from .guidance.trajectory import Segment, Trajectory
     from .hil_link import build_core

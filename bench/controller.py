@@ -61,8 +61,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     from autopilot.control import kernels  # noqa: F401  (numba dispatchers; compiled on first call)
-    from autopilot.control.base import make_controller
     from autopilot.control.reference import ReferenceBaseline, ReferenceNonlinear
+    from autopilot.control.registry import make_controller
     from autopilot.control.tuning_defaults import default_gains
 
     model = HoverModel.load("ingenuity")

@@ -302,7 +302,7 @@ def build_parser() -> ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from autopilot.control.base import controller_names
+    from autopilot.control.registry import controller_names
     from autopilot.core import FEEDBACKS
 
     ap = build_parser()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.control.base import make_controller
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.core import TrajectoryGuidance
 from autopilot.estimation import EkfParams

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from autopilot.control.allocation import Allocator
-from autopilot.control.base import ControllerError, Setpoint, VehicleState, make_controller
+from autopilot.control.base import ControllerError, Setpoint, VehicleState
 from autopilot.control.gains import GainError, override_gains
 from autopilot.control.nonlinear import dcm_to_quat, desired_attitude, quat_mul
+from autopilot.control.registry import make_controller
 from autopilot.hover_model import HoverModel, HoverModelError
 
 

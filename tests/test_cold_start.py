@@ -38,7 +38,7 @@ from autopilot import warmup as W
 
 rep = W.warm_up("inprocess", W.Context(), strict=True)
 
-from autopilot.control.base import make_controller
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.core import TrajectoryGuidance
 from autopilot.geodesy import JEZERO_HOME, Home

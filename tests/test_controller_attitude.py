@@ -14,7 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.control.base import Setpoint, VehicleState, make_controller
+from autopilot.control.base import Setpoint, VehicleState
+from autopilot.control.registry import make_controller
 from autopilot.hover_model import HoverModel
 from sitl import params
 from sitl.plant import Plant, euler_to_quat

@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 
 from autopilot.control.allocation import Allocator
-from autopilot.control.base import Setpoint, VehicleState, make_controller
+from autopilot.control.base import Setpoint, VehicleState
 from autopilot.control.design.analysis import loop_report
 from autopilot.control.design.loops import loop_transfer, plant_system
 from autopilot.control.gains import override_gains
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.hover_model import HoverModel
 from sitl import params

@@ -16,10 +16,11 @@ import pytest
 
 from autopilot.control import kernels as k
 from autopilot.control.allocation import Allocator
-from autopilot.control.base import ControllerError, Setpoint, VehicleState, make_controller
+from autopilot.control.base import ControllerError, Setpoint, VehicleState
 from autopilot.control.gains import override_gains
 from autopilot.control.nonlinear import NonlinearController
 from autopilot.control.reference import ReferenceBaseline, ReferenceNonlinear
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.hover_model import HoverModel
 from sitl import params

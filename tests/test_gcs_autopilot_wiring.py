@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from autopilot.__main__ import make_gcs, make_store, param_file
-from autopilot.control.base import make_controller
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.geodesy import JEZERO_HOME, Home
 from autopilot.hil_link import build_core

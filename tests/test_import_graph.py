@@ -159,3 +159,20 @@ def test_the_former_circle_imports_first_in_a_fresh_interpreter():
 @pytest.mark.slow
 def test_every_sitl_module_imports_first_in_a_fresh_interpreter():
     _import_each_first(m for m in _modules("sitl") if not m.endswith("__main__"))
+
+
+# ---- the autopilot's flight code: controllers by name beside the implementations (control/registry.py), so the
+# interface (control/base.py) imports none of them; control.base <-> baseline/nonlinear/reference was a circle
+FLIGHT_PREFIXES = ("autopilot.control", "autopilot.estimation", "autopilot.guidance", "autopilot.core",
+                   "autopilot.mathk")
+
+
+def test_no_import_circle_through_the_flight_code():
+    graph = _graph("autopilot")
+    assert "autopilot.control.base" in graph["autopilot.control.registry"]     # the walk sees this package
+    assert "autopilot.control.nonlinear" in graph["autopilot.control.registry"]
+    flight = [c for c in _cycles(graph) if any(m.startswith(FLIGHT_PREFIXES) for m in c)]
+    assert flight == [], f"import circles through the flight code: {flight}"
+    impl = {"autopilot.control.baseline", "autopilot.control.nonlinear", "autopilot.control.reference",
+            "autopilot.control.registry"}
+    assert not graph["autopilot.control.base"] & impl, "the controller interface imports an implementation"

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.control.base import make_controller
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.core import FlightCore
 from autopilot.geodesy import JEZERO_HOME, Home

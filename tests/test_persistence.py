@@ -394,7 +394,7 @@ def test_the_autopilot_process_wiring_restores_and_saves_missions(tmp_path):
     """``autopilot.__main__``: make_store loads the parameters through load_params (.bak fallback) and make_gcs
     restores the mission file into the navigator and saves it on every accepted change."""
     from autopilot.__main__ import make_gcs, make_store
-    from autopilot.control.base import make_controller
+    from autopilot.control.registry import make_controller
     from autopilot.control.tuning_defaults import default_gains
     from autopilot.hil_link import build_core
     from autopilot.hover_model import HoverModel

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from proc_helpers import run_many
 
-from autopilot.control.base import make_controller
+from autopilot.control.registry import make_controller
 from autopilot.hover_model import HoverModel
 from sitl import params
 from sitl.analysis.trim import trim_hover

@@ -1,4 +1,4 @@
-"""One controller interface; implementations chosen by name (``make_controller``).
+"""One controller interface; implementations chosen by name in ``registry.py`` (``make_controller``).
 
 Frames and units at this boundary: positions and velocities NED (m, m/s), quaternion scalar-first
 body(FRD)->NED, body rates FRD (rad/s), yaw in rad (0 = north, positive toward east).  The output is the
@@ -81,19 +81,3 @@ class Controller:
         """Intermediate signals of the last step (references, demands), built on request: ``step`` does
         not build them, so ``Command.info`` is empty unless a controller says otherwise."""
         raise NotImplementedError
-
-
-def controller_names() -> tuple[str, ...]:
-    return ("baseline", "nonlinear")
-
-
-def make_controller(name: str, model: HoverModel, gains=None) -> Controller:
-    if name == "baseline":
-        from .baseline import BaselineController
-
-        return BaselineController(model, gains)
-    if name == "nonlinear":
-        from .nonlinear import NonlinearController
-
-        return NonlinearController(model, gains)
-    raise ControllerError(f"unknown controller {name!r}: choose one of {', '.join(controller_names())}")

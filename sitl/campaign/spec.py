@@ -330,7 +330,7 @@ def parse_campaign(text: str, path: str = "<campaign>") -> Campaign:
         if k not in TOP_KEYS:
             raise w.error(k, f"unknown key (known: {', '.join(TOP_KEYS)})", k)
 
-    from autopilot.control.base import controller_names
+    from autopilot.control.registry import controller_names
 
     from .. import params as P
     from ..scenarios import NAMES, build

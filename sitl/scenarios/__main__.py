@@ -7,8 +7,9 @@ from __future__ import annotations
 import json
 import sys
 
-from autopilot.control.base import ControllerError, controller_names
+from autopilot.control.base import ControllerError
 from autopilot.control.gains import GainError
+from autopilot.control.registry import controller_names
 from autopilot.hover_model import HoverModelError
 
 from .. import params as P

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.control.base import Setpoint, make_controller
+from autopilot.control.base import Setpoint
 from autopilot.control.gains import override_gains
+from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
 from autopilot.core import FEEDBACKS, GuidanceOutput, TrajectoryGuidance
 from autopilot.hil_link import build_core

@@ -14,8 +14,9 @@ import sys
 from pathlib import Path
 
 from ...hover_model import HoverModel, HoverModelError
-from ..base import ControllerError, controller_names
+from ..base import ControllerError
 from ..gains import GainError, override_gains
+from ..registry import controller_names
 from .analysis import gains_for, margins_report
 
 
