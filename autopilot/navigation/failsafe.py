@@ -10,6 +10,11 @@ then the parameter's ``FsAction``).  Causes and their action parameters:
 - estimator unhealthy (``FS_EKF_ACTION``) for ``EKF_FS_DELAY`` s (ArduCopter waits 1 s).
 - geofence (``FENCE_ACTION``): height above FENCE_ALT_MAX, distance from home beyond FENCE_RADIUS, or a fence
   zone uploaded as fence items; re-armed once back inside by ``FENCE_HYSTERESIS``.
+- camera time fault (``FS_VIS_ACTION``): the filter's camera time checks (``estimation.timecheck``) latched --
+  stamps out of sequence, a shifted latency (Flight 6) or images inconsistent with the IMU (Flight 53's
+  vision/IMU desync) -- the moment the navigator reads it (``camera_time``), no delay: the filter has already
+  dropped the camera, so the horizontal position is dead-reckoned from then on.  Fires once; clears only when
+  the filter is reset (the latch clears).
 """
 
 from __future__ import annotations
@@ -24,9 +29,18 @@ FENCE_HYSTERESIS = 1.0     # m back inside before a fence breach can trigger aga
 
 
 class Trigger(NamedTuple):
-    key: str               # gcs | batt_low | batt_crit | ekf | fence
+    key: str               # gcs | batt_low | batt_crit | ekf | fence | camera_time
     cause: str             # named in the STATUSTEXT
     action: FsAction
+
+
+CAMERA_TIME_CAUSES = {"sequence": "camera frames out of sequence", "latency": "camera stamps shifted",
+                      "imu_mismatch": "vision/IMU desync"}
+
+
+def camera_time_cause(reason: str) -> str:
+    """The STATUSTEXT cause of a latched camera time fault (``TimeCheckStatus.fault_reason``)."""
+    return f"{CAMERA_TIME_CAUSES.get(reason, 'camera time fault')} (camera time check: {reason})"
 
 
 class Cleared(NamedTuple):
@@ -52,6 +66,21 @@ class FailsafeMonitor:
         if bool(lost) != self._gcs_lost:
             self._gcs_lost = bool(lost)
             self._gcs_pending = True
+
+    def camera_time(self, params, fault_reason: str) -> list:
+        """The camera-time trigger for the latch ``fault_reason`` ("" = none) the navigator last read."""
+        if not fault_reason:
+            if "camera_time" in self.fired:           # the filter was reset: a new latch fires again
+                self.fired.discard("camera_time")
+                if self.active.startswith(tuple(CAMERA_TIME_CAUSES.values())):
+                    self.active = ""
+            return []
+        if "camera_time" in self.fired:
+            return []
+        tr = Trigger("camera_time", camera_time_cause(fault_reason), FsAction(int(params.fs_vis_action)))
+        self.fired.add(tr.key)
+        self.active = tr.cause
+        return [tr]
 
     def _clear(self, key: str, prefix: str, text: str, out: list) -> None:
         self.fired.discard(key)

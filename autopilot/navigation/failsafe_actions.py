@@ -2,8 +2,8 @@
 
 Announce with a STATUSTEXT naming the cause, then act on the parameter's ``FsAction``: on the ground an
 armed vehicle disarms (any action but NONE); in flight NONE announces only, CONTINUE carries on in AUTO,
-LAND lands, RTL (or CONTINUE outside AUTO) returns.  An estimator failsafe whose action is RTL lands instead
-(returning needs a good position estimate)."""
+LAND lands, RTL (or CONTINUE outside AUTO) returns.  An estimator or camera-time failsafe whose action is RTL
+lands instead (returning needs a good position estimate)."""
 
 from __future__ import annotations
 
@@ -14,13 +14,28 @@ from .params import FsAction
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE = 2, 4, 5
 
 
+def announce_sensor_faults(nav) -> None:
+    """STATUSTEXT once per sensor fault the filter's monitor flags (``estimation.health.SensorMonitor``), and
+    when it clears; the critical ones are also estimator reasons, which the estimator failsafe acts on."""
+    now = set(getattr(nav, "sensor_faults", ()))
+    seen = nav.__dict__.setdefault("_faults_said", set())
+    for f in sorted(now - seen):
+        nav._say(f"Sensor fault: {f}", SEV_WARNING)
+    for f in sorted(seen - now):
+        nav._say(f"Sensor fault cleared: {f}", SEV_NOTICE)
+    nav._faults_said = now
+
+
 def check_failsafes(nav) -> None:
+    announce_sensor_faults(nav)
     for ev in nav.fs.check(nav.t, nav.params, nav.battery.remaining_pct(), nav._ekf_healthy,
                            nav._ekf_reasons, nav.flying, nav._est_p, nav.ex.fence):
         if isinstance(ev, Trigger):
             act(nav, ev.key, ev.cause, ev.action)
         elif ev.text:
             nav._say(ev.text, SEV_NOTICE)
+    for ev in nav.fs.camera_time(nav.params, getattr(nav, "cam_time_fault", "")):   # read with the EKF status
+        act(nav, ev.key, ev.cause, ev.action)
 
 
 def act(nav, key: str, cause: str, action: FsAction) -> None:
@@ -35,7 +50,7 @@ def act(nav, key: str, cause: str, action: FsAction) -> None:
         nav._say(f"Failsafe: {cause}: no action (disabled)", SEV_WARNING)
     elif action == FsAction.CONTINUE and nav.mode == Mode.AUTO:
         nav._say(f"Failsafe: {cause}: continuing mission", SEV_WARNING)
-    elif action == FsAction.LAND or (key == "ekf" and action != FsAction.CONTINUE):
+    elif action == FsAction.LAND or (key in ("ekf", "camera_time") and action != FsAction.CONTINUE):
         if nav.mode != Mode.LAND:
             nav._enter(Mode.LAND)
         nav._say(f"Failsafe: {cause}: landing", SEV_CRITICAL)

@@ -116,6 +116,9 @@ class NavParams:
                              "FS_BATT_CRT_ACT", integer=True)
     fs_ekf_action: float = _p(1.0, "enum", 0.0, 3.0, "ArduCopter FS_EKF_ACTION 1 land; " + _ACT,
                               "FS_EKF_ACTION", integer=True)
+    fs_vis_action: float = _p(1.0, "enum", 0.0, 3.0, "data: Flight 53, navigation-camera images and IMU data "
+                              "out of sync -> immediate safe landing, as designed (camera time checks latched); "
+                              "RTL lands too (no position aiding left); " + _ACT, "FS_VIS_ACTION", integer=True)
     fence_enable: float = _p(1.0, "bool", 0.0, 1.0, "choice", "FENCE_ENABLE", integer=True)
     fence_action: float = _p(2.0, "enum", 0.0, 3.0, "ArduCopter FENCE_ACTION RTL; " + _ACT, "FENCE_ACTION",
                              integer=True)

@@ -29,6 +29,8 @@ def read_ekf(nav) -> None:
     nav._ekf_healthy = bool(getattr(st, "healthy", True))
     nav._ekf_levelled = bool(getattr(st, "aligned", True))
     nav._ekf_reasons = tuple(getattr(st, "reasons", ()))
+    nav.sensor_faults = tuple(getattr(st, "faults", ()))       # named sensor faults (estimation.health)
+    nav.cam_time_fault = getattr(getattr(st, "time_checks", None), "fault_reason", "")   # FS_VIS_ACTION
     flags = 1 if nav._ekf_levelled else 0       # attitude
     rng, flow, gnd = (getattr(st, k, None) for k in ("range", "flow", "ground"))
     on_ground = bool(getattr(st, "on_ground", False))
