@@ -122,6 +122,7 @@ def fly(vehicle: Vehicle, path: str, timeout_s: float = 900.0, progress: bool = 
         "landing_error_m": math.hypot(final[0] - last_target[0], final[1] - last_target[1]),
         "final_position_ned": list(final),
         "flight_time_s": (t_landed - t_arm) if t_landed is not None else vehicle.time_boot_s - t_arm,
+        "sim_time_s": vehicle.time_boot_s,     # the vehicle's simulated time now (its start-up included)
         "statustext": vehicle.statustext[-20:],
         "timed_out": not landed,
     }
