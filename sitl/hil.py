@@ -18,8 +18,9 @@ Tick k+1's samples depend only on the commands up to k-1, so they can go out bef
 (pipelined): the autopilot finds them waiting when it has answered tick k, and the sampling, packing and
 sending here overlap its computation.  The plant never steps past t_{k+1} before command k has arrived, so
 the allowed one period of computation delay is exactly the in-process runner's, and the flight is the same
-bit for bit.  ``--speedup X`` paces tick k to wall time t_k / X (0: as fast as possible); the pacer is
-the only wall-clock use, apart from the link timeout (``--link-timeout``, wall seconds without an answer:
+bit for bit.  ``--speedup X`` paces tick k to wall time t_k / X (0: as fast as possible) and counts the
+control periods that missed that deadline (``Pacer``: ``missed_periods``, ``max_late_ms`` in the summary); the
+pacer is the only wall-clock use, apart from the link timeout (``--link-timeout``, wall seconds without an answer:
 then the run stops with "autopilot link lost", exit status 1).  A HEARTBEAT with MAV_STATE_POWEROFF from the
 autopilot ends the run normally (exit 0); so does the end of ``--duration``, announced to the autopilot the
 same way.  Stale, out-of-order or malformed messages are counted and dropped (stats on stderr at the end).
@@ -46,7 +47,10 @@ ODOMETRY truth every 10th tick (50 Hz) whether or not the peer asked for it (rec
 the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the run's start, plus simulation time), flushed at
 least every 0.5 s of wall time and every simulated second.  Interrupted (Ctrl-C, SIGTERM), the run ignores
 further signals while it announces the end, flushes the record and prints its summary: one line, no traceback.
-``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
+The summary (the last line on stderr; ``DIR/sitl.json`` with ``--log DIR``; in ``--record``) holds the pacer's
+figures: ``paced``, ``periods``, ``missed_periods``, ``overruns``, ``max_late_ms`` and ``wall0_unix_s`` (the
+Unix time tick 0 went out: tick k is due at ``wall0_unix_s + t_k / X``, what telemetry latency is measured
+against).  ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
 """
 
 from __future__ import annotations
@@ -138,6 +142,7 @@ class SimLink:
         self.sock: socket.socket | None = None
         self._frames: list = []
         self._setpoint = None
+        self.fault_requests: list = []     # MAV_CMD_INJECT_FAILURE (unit, type, instance, tick) for run()
         self._timeout = link_timeout_s
         self.peer_heartbeat = False
         self.px4 = False                   # the peer is PX4's simulator module (HEARTBEAT autopilot 12)
@@ -271,10 +276,12 @@ class SimLink:
         if self._due(self._hsq, t):
             self.counts["hil_state_quaternion_sent"] += 1
             M.add_hil_state_quaternion(w, truth, self.home[0], self.home[1], self.home[2], self.radius_m)
-        if imu is None:
-            raise SitlError("the sensor suite gave no IMU sample: HIL_SENSOR is the autopilot's clock")
-        M.add_hil_sensor(w, imu)
-        self._sent_t = imu.t_us
+        if imu is None:      # a dropped IMU sample (sitl.faults imu_drop): HIL_SENSOR still carries the clock
+            M.add_hil_sensor_clock(w, t)
+            self._sent_t = t
+        else:
+            M.add_hil_sensor(w, imu)
+            self._sent_t = imu.t_us
         self._send(w.take())
 
     def send_end(self) -> None:
@@ -339,6 +346,16 @@ class SimLink:
         tick).  ODOMETRY is refused to a PX4 peer."""
         cmd, p = M.decode_command_long(fr.payload)
         result = M.MAV_RESULT_UNSUPPORTED
+        if cmd == M.MAV_CMD_INJECT_FAILURE:      # forwarded by the autopilot (sitl.faults): applied by run()
+            from .faults import MAVLINK_MAP, UNIT_KINDS
+
+            unit, ftype = (int(v) if math.isfinite(v) else -1 for v in p[:2])
+            if (unit, ftype) in MAVLINK_MAP or (ftype == 0 and unit in UNIT_KINDS):
+                inst = int(p[2]) if math.isfinite(p[2]) else 0
+                self.fault_requests.append((unit, ftype, inst, int(p[3]) if math.isfinite(p[3]) else 0))
+                result = M.MAV_RESULT_ACCEPTED
+            M.add_command_ack(self.writer, cmd, result, fr.sysid, fr.compid)
+            return
         if cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE):
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             stream = {M.ODOMETRY.msgid: self._odo, M.HIL_STATE_QUATERNION.msgid: self._hsq}.get(mid)
@@ -435,6 +452,88 @@ class SimLink:
         self.sock = None
 
 
+# ---------------------------------------------------------------- the real-time pacer
+class Pacer:
+    """``--speedup X`` (> 0): releases tick k's samples at wall time ``wall0 + t_k / X`` and keeps the count of
+    the periods that missed that deadline.  The only wall clock of the run besides the link timeouts.
+
+    A *period* is one lockstep control tick (``CONTROL_PERIOD_US``, 2 ms of simulation time, 2 / X ms of wall
+    time).  Period k runs from the release of tick k's samples to the release of tick k+1's: the autopilot's
+    answer to tick k-1, the plant step to x_{k+1} with it and the sampling of tick k+1 (pipelined lockstep,
+    module docstring) must be done by ``wall0 + t_{k+1} / X``.  When the loop reaches the pacer for tick k+1
+    after that instant, period k *missed* its deadline by the difference (its lateness): counted in
+    ``missed_periods``, the worst in ``max_late_ms`` (at ``max_late_at_s``), a run of consecutive misses once in
+``overruns``, and the lateness in ``late_ms_hist`` (< 1, 1-10, 10-100, >= 100 ms); ``overrun_log`` (in
+``DIR/sitl.json``, not on the summary line) lists each overrun as [simulation s of its first late tick,
+missed periods, max late ms], the first 20 000 of them (so a window of the flight can be judged alone).
+    A late tick is released at once, so the pacer catches up (each tick then costs its work only) and one
+    stall of D ms shows as about D / (2 / X - work) missed periods in one overrun.  ``periods`` counts the
+    deadlines checked (every tick after tick 0).  At ``--speedup 0`` (as fast as possible) there is no
+    deadline: nothing waits, nothing is counted (``paced`` False, ``missed_periods`` 0, ``max_late_ms`` None).
+    ``clock``/``sleep`` are injectable for tests; ``time.perf_counter`` (CLOCK_MONOTONIC) and ``time.sleep``."""
+
+    OVERRUN_LOG_MAX = 20_000
+
+    def __init__(self, speedup: float, clock=time.perf_counter, sleep=time.sleep):
+        self.speedup = float(speedup)
+        self.clock, self.sleep = clock, sleep
+        self.wall0 = clock()
+        self.wall0_unix = time.time()      # the same instant on the Unix clock (other processes' latency stamps)
+        self.periods = self.missed = self.overruns = 0
+        self.max_late_s = 0.0
+        self.worst_at_us = -1               # the simulation time of the tick released latest
+        self.late_hist = [0, 0, 0, 0]       # missed periods late by < 1, 1-10, 10-100, >= 100 ms
+        self.overrun_log: list = []         # [first tick's t s, missed periods, max late ms] per overrun (bounded)
+        self._late = False
+
+    def start(self) -> None:
+        """Tick 0 goes out now: the run's wall origin."""
+        self.wall0 = self.clock()
+        self.wall0_unix = time.time()
+
+    def wait(self, t_us: int) -> None:
+        """Block until tick ``t_us``'s release time (nothing at --speedup 0); count it if already past."""
+        if self.speedup <= 0:
+            return
+        self.periods += 1
+        lag = self.wall0 + t_us * 1e-6 / self.speedup - self.clock()
+        if lag > 0:
+            self._late = False
+            self.sleep(lag)
+            return
+        self.missed += 1
+        late = -lag
+        log = self.overrun_log
+        if not self._late:
+            self.overruns += 1
+            self._late = True
+            if len(log) < self.OVERRUN_LOG_MAX:
+                log.append([t_us * 1e-6, 0, 0.0])
+        if log and self.overruns <= self.OVERRUN_LOG_MAX:
+            row = log[-1]
+            row[1] += 1
+            row[2] = max(row[2], late * 1e3)
+        self.late_hist[0 if late < 1e-3 else 1 if late < 1e-2 else 2 if late < 0.1 else 3] += 1
+        if late > self.max_late_s:
+            self.max_late_s, self.worst_at_us = late, t_us
+
+    @property
+    def stats(self) -> dict:
+        paced = self.speedup > 0
+        return {"paced": paced, "speedup": self.speedup, "periods": self.periods, "missed_periods": self.missed,
+                "overruns": self.overruns, "max_late_ms": self.max_late_s * 1e3 if paced else None,
+                "max_late_at_s": self.worst_at_us * 1e-6 if self.worst_at_us >= 0 else None,
+                "late_ms_hist": dict(zip(("<1", "1-10", "10-100", ">=100"), self.late_hist, strict=True)),
+                "wall0_unix_s": self.wall0_unix}
+
+    def summary_text(self) -> str:
+        if self.speedup <= 0:
+            return "no deadline (--speedup 0): missed periods n/a"
+        return (f"{self.missed} of {self.periods} periods missed their deadline (max late "
+                f"{self.max_late_s * 1e3:.2f} ms, {self.overruns} overruns, late ms {'/'.join(map(str, self.late_hist))}"
+                " <1/1-10/10-100/>=100)")
+
+
 # ---------------------------------------------------------------- the run
 class TlogFile:
     FLUSH_WALL_S = 0.5
@@ -480,6 +579,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     port = BASE_PORT + cfg.instance
     link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home, step_wait_s=cfg.step_wait_s)
     tlog = None
+    pacer = Pacer(cfg.speedup)
     status, why = 0, ""
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -498,9 +598,9 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
             tlog = TlogFile(d / "flight.tlog", link.enable_tlog())
         epoch_us = int(time.time() * 1e6)       # the tlog's epoch (a label; the run's clock is t_k)
         side.start(x0, duration, keep=keep)
-        speedup = cfg.speedup
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
+        pacer.start()
         ticks_per_s = 1_000_000 // CONTROL_PERIOD_US
         # pipelined lockstep: tick k+1's sensors depend on x_{k+1}, i.e. on the commands up to k-1 only, so they
         # go out before command k is awaited; the autopilot finds them waiting when it has answered tick k, and
@@ -515,10 +615,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         while True:
             if not side.last_tick and not side.plant_failed:
                 t_next, samples, truth = side.observe()
-                if speedup > 0:
-                    lag = wall0 + t_next * 1e-6 / speedup - time.perf_counter()
-                    if lag > 0:
-                        time.sleep(lag)
+                pacer.wait(t_next)            # --speedup X: released at wall0 + t_next / X (missed: counted)
                 if tlog is not None:
                     link.set_stamp(epoch_us + t_next)
                 link.send_tick(k + 1, samples, truth)
@@ -526,6 +623,8 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
             if tlog is not None:
                 link.set_stamp(epoch_us + t_us)      # the answer to tick k is stamped t_k
             controls, armed, sp = link.recv_command(t_us)
+            if link.fault_requests:          # from tick k + 2 (tick k + 1 is out): as the in-process runner
+                _inject(side, link.fault_requests, k + 2)
             side.command(controls, armed)
             more = side.record(sp, tick=k)
             recorded = k
@@ -556,8 +655,15 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     sim = max(side.k, 0) * CONTROL_PERIOD_US * 1e-6
     summary = {"sim_time_s": sim, "wall_time_s": wall, "cpu_s": cpu, "rtf": sim / wall if wall > 0 else None,
                "ticks": side.k + 1, "link": link.stats, "stable": side.stable, "reason": side.reason or None}
+    summary.update(pacer.stats)      # missed_periods, max_late_ms, ... (Pacer: what a period is)
+    record = {**summary, "overrun_log": pacer.overrun_log}
     if warm is not None:
         summary["startup"] = {"warm_up_s": warm.seconds, "compiled": warm.compiled, "loaded": warm.loaded}
+    if cfg.log_dir and tlog is not None:
+        try:      # the run's summary beside its tlog (the pacer's figures; bench/load.py reads it)
+            (Path(cfg.log_dir) / "sitl.json").write_text(json.dumps(record) + "\n")
+        except OSError as exc:
+            print(f"sitl: summary not written ({exc})", file=out, flush=True)
     finish(warm, "sitl", out)      # a warning line if anything compiled inside the flight
     if cfg.record and side.k >= 0:
         log = side.finish()
@@ -565,10 +671,22 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
                  stable=np.array(log.stable), reason=np.array(log.reason), wall_time_s=np.array(wall),
                  summary=np.array(json.dumps(summary)))
     print(f"sitl: {why} at t = {sim:.3f} s ({side.k + 1} ticks, {wall:.2f} s wall, "
-          f"{sim / wall if wall > 0 else 0:.1f}x real time); link {json.dumps(link.stats)}", file=out, flush=True)
+          f"{sim / wall if wall > 0 else 0:.1f}x real time; {pacer.summary_text()}); link {json.dumps(link.stats)}",
+          file=out, flush=True)
     if status == 1:
         print(f"error: sitl: {why}", file=sys.stderr, flush=True)
     return status
+
+
+def _inject(side, requests: list, earliest: int) -> None:
+    from .faults import FaultError
+
+    for unit, ftype, inst, tick in requests:
+        try:
+            side.inject(unit, ftype, inst, max(tick, earliest))
+        except FaultError:
+            pass             # checked when accepted; nothing else can fail
+    requests.clear()
 
 
 def _sigterm(_signo, _frame):

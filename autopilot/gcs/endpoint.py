@@ -296,9 +296,13 @@ class GcsEndpoint:
             return False
         if interval_us == 0:
             self.schedule.reset_default(name, self.t_us)
-        else:
-            self.schedule.set_interval(name, 0 if interval_us == -1 else int(interval_us), self.t_us)
+        elif not self.schedule.set_interval(name, 0 if interval_us == -1 else int(interval_us), self.t_us):
+            self._capped(name)
         return True
+
+    def _capped(self, name: str) -> None:
+        """A stream asked faster than the cap: flown at the cap, said once (telemetry.MAX_STREAM_HZ)."""
+        self._tell_once("stream-cap", f"{name}: streams are capped at {tm.MAX_STREAM_HZ:g} Hz")
 
     def interval_us(self, msg_id: int) -> int | None:
         name = tm.MSG_IDS.get(msg_id)
@@ -310,7 +314,8 @@ class GcsEndpoint:
 
     def _data_stream(self, m: Any) -> None:
         """REQUEST_DATA_STREAM (ArduPilot's stream groups, :data:`telemetry.DATA_STREAMS`): start_stop 1 with
-        a rate > 0 streams the group's messages at that rate (sim-time Hz), start_stop 0 or rate 0 stops them.
+        a rate > 0 streams the group's messages at that rate (sim-time Hz, at most the cap), start_stop 0 or
+        rate 0 stops them.
         There is no answer in the protocol; an unknown group is announced once a second."""
         names = tm.DATA_STREAMS.get(int(m.req_stream_id))
         if names is None:
@@ -319,7 +324,8 @@ class GcsEndpoint:
         on = bool(m.start_stop) and m.req_message_rate > 0
         interval = int(round(1e6 / m.req_message_rate)) if on else 0
         for name in names:
-            self.schedule.set_interval(name, interval, self.t_us)
+            if not self.schedule.set_interval(name, interval, self.t_us):
+                self._capped(name)
 
     # ---- receiving -----------------------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:

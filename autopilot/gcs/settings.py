@@ -1,7 +1,8 @@
 """The GCS endpoint's own parameters (on the vehicle's MAVLink parameter table, ``autopilot.params``).
 
 Stream rates are in Hz of SIMULATION time, as in ArduPilot SITL (at ``--speedup 0`` they arrive faster in wall
-time); each message's rate can also be changed alone with MAV_CMD_SET_MESSAGE_INTERVAL.  The link-loss
+time); each message's rate can also be changed alone with MAV_CMD_SET_MESSAGE_INTERVAL; no stream goes faster than
+50 Hz (``telemetry.MAX_STREAM_HZ``, the SR_*_HZ maximum).  The link-loss
 timeout is WALL-clock time: ground stations send their heartbeats on wall time, so a sim-time timeout would
 fire falsely whenever the simulation runs faster than real time.
 """
@@ -25,8 +26,8 @@ class GcsParams:
                            "and parameter writes); 0: any (ArduPilot's MAV_GCS_SYSID)")
     link_timeout: float = param(5.0, "s", 1.0, 120.0, "GCS_TIMEOUT",
                                 "GCS link lost after this long without a GCS heartbeat (wall-clock s)")
-    rate_att: float = param(10.0, "Hz", 0.0, 100.0, "SR_ATT_HZ", "ATTITUDE, ATTITUDE_QUATERNION (sim-time Hz)")
-    rate_pos: float = param(10.0, "Hz", 0.0, 100.0, "SR_POS_HZ",
+    rate_att: float = param(10.0, "Hz", 0.0, 50.0, "SR_ATT_HZ", "ATTITUDE, ATTITUDE_QUATERNION (sim-time Hz)")
+    rate_pos: float = param(10.0, "Hz", 0.0, 50.0, "SR_POS_HZ",
                             "LOCAL_POSITION_NED, GLOBAL_POSITION_INT (sim-time Hz)")
     rate_nav: float = param(4.0, "Hz", 0.0, 50.0, "SR_NAV_HZ", "VFR_HUD, NAV_CONTROLLER_OUTPUT (sim-time Hz)")
     rate_stat: float = param(2.0, "Hz", 0.0, 50.0, "SR_STAT_HZ",

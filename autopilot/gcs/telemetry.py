@@ -19,6 +19,14 @@ REQUEST_DATA_STREAM groups set them too, :data:`DATA_STREAMS`).  Each can be cha
 MAV_CMD_SET_MESSAGE_INTERVAL and sent once with MAV_CMD_REQUEST_MESSAGE.  MISSION_ITEM_REACHED and
 STATUSTEXT are events; AUTOPILOT_VERSION is sent on request.
 
+Cap: every stream is sent at most :data:`MAX_STREAM_HZ` (50 Hz of simulation time, an interval of at least
+20 ms = 10 control periods), whatever SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM or an SR_*_HZ parameter asks;
+a faster request is accepted and flown at the cap (GET_MESSAGE_INTERVAL reports the interval in force).  Why
+50 Hz: the endpoint is serviced inside the control loop, and building and sending one message costs ~60 us of
+the autopilot's CPU; every streamed message at the cap costs ~50 us per 2 ms control period (2.5 %), at 100 Hz
+~180 us (9 %), at one per period (500 Hz) ~930 us (46 %) -- which four vehicles on two cores cannot afford
+without missing periods.  50 Hz is also the highest rate ArduPilot's SRn_* stream parameters take.
+
 Frames at this boundary: the status is local NED from home (m, m/s), quaternion (w, x, y, z) body FRD ->
 NED; MAVLink wants the same NED/FRD conventions, angles in rad (ATTITUDE) or cdeg/deg where the message says.
 """
@@ -224,15 +232,21 @@ DATA_STREAMS: dict[int, tuple[str, ...]] = {
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for names in DATA_STREAMS.values() for n in names)
 
 
+MAX_STREAM_HZ = 50.0                                   # the cap of every stream (module docstring)
+MIN_INTERVAL_US = int(round(1e6 / MAX_STREAM_HZ))      # 20 000 us of simulation time
+
+
 class Schedule:
-    """Per-message interval (sim µs, 0 = off) and next due time; :attr:`next_due` is the earliest of all,
-    so the idle check in ``service`` is one comparison."""
+    """Per-message interval (sim µs, 0 = off; never below :data:`MIN_INTERVAL_US`) and next due time;
+    :attr:`next_due` is the earliest of all, so the idle check in ``service`` is one comparison.  ``capped``
+    counts the requests that asked for more than the cap."""
 
     def __init__(self, defaults_hz: dict[str, float]):
         self.default_us: dict[str, int] = {}
         self.interval_us: dict[str, int] = {}
         self.due: dict[str, int] = {}
         self.next_due = 0
+        self.capped = 0
         for name, hz in defaults_hz.items():
             self.set_default(name, hz)
 
@@ -245,13 +259,20 @@ class Schedule:
         self.default_us[name] = self._us(hz)
         self.set_interval(name, self.default_us[name])
 
-    def set_interval(self, name: str, interval_us: int, now_us: int | None = None) -> None:
-        self.interval_us[name] = max(0, int(interval_us))
+    def set_interval(self, name: str, interval_us: int, now_us: int | None = None) -> bool:
+        """-> False when the request was faster than the cap (then the cap is in force)."""
+        iv = max(0, int(interval_us))
+        within = not 0 < iv < MIN_INTERVAL_US
+        if not within:
+            iv = MIN_INTERVAL_US
+            self.capped += 1
+        self.interval_us[name] = iv
         if self.interval_us[name]:
             self.due[name] = 0 if now_us is None else now_us
         else:
             self.due.pop(name, None)
         self._refresh()
+        return within
 
     def reset_default(self, name: str, now_us: int | None = None) -> None:
         self.set_interval(name, self.default_us.get(name, 0), now_us)
