@@ -18,7 +18,6 @@ Timing, as on a real flight computer: the command computed from period k's sampl
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -53,20 +52,45 @@ class Guidance(Protocol):
 
 
 @njit(cache=True)
-def _segment_kernel(row, end_only, p, pv, pa, T, T2, seg_start, seg_end, pos, vel, acc):
-    """The vector part of ``guidance.trajectory.Trajectory.__call__`` for its active segment (``row``; -1:
-    none yet, the start is ``seg_end[-1]``), elementwise as numpy does it; the scalar polynomials come
-    from Python (``TrajectoryGuidance.setpoint``), so the values are the same bit for bit."""
-    for j in range(4):
-        if end_only:
-            pos[j] = seg_end[row, j]
-            vel[j] = 0.0
-            acc[j] = 0.0
+def _trajectory_kernel(t, t0, t1, step, seg_start, seg_end, ex, out):
+    """``guidance.trajectory.Trajectory.__call__`` at ``t`` into ``out`` (3 x 4: position, velocity,
+    acceleration rows over n, e, d, yaw), the same arithmetic in the same order, so the values are the same
+    bit for bit: the segment in force is the last one started by ``t`` (``bisect_right(t0, t) - 1``; -1: none
+    yet, the start is ``seg_end[-1]``).  The powers are ``math.pow`` with the exponents read from ``ex``
+    ([2, 3, 4, 5]) at run time: the C library's ``pow``, as Python's ``tau**3`` (no compile-time rewrite of
+    a constant power into products, which may round differently)."""
+    lo, hi = 0, t0.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t < t0[mid]:
+            hi = mid
         else:
-            d = seg_end[row, j] - seg_start[row, j]
-            pos[j] = seg_start[row, j] + d * p
-            vel[j] = d * pv / T
-            acc[j] = d * pa / T2
+            lo = mid + 1
+    i = lo - 1
+    row = i if i >= 0 else seg_end.shape[0] - 1
+    if i < 0 or step[i] or t >= t1[i]:
+        for j in range(4):
+            out[0, j] = seg_end[row, j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+        return
+    ts = t0[i]
+    T = t1[i] - ts
+    tau = (t - ts) / T
+    tau2, tau3, tau4, tau5 = math.pow(tau, ex[0]), math.pow(tau, ex[1]), math.pow(tau, ex[2]), math.pow(tau, ex[3])
+    p = 10 * tau3 - 15 * tau4 + 6 * tau5
+    pv = 30 * tau2 - 60 * tau3 + 30 * tau4
+    pa = 60 * tau - 180 * tau2 + 120 * tau3
+    T2 = math.pow(T, ex[0])
+    for j in range(4):
+        d = seg_end[row, j] - seg_start[row, j]
+        out[0, j] = seg_start[row, j] + d * p
+        out[1, j] = d * pv / T
+        out[2, j] = d * pa / T2
+
+
+_POWERS = np.array([2.0, 3.0, 4.0, 5.0])
+_new_setpoint = object.__new__
 
 
 class TrajectoryGuidance:
@@ -88,9 +112,9 @@ class TrajectoryGuidance:
                 and all(segs[i].t0 <= segs[i + 1].t0 for i in range(len(segs) - 1))):
             n = len(segs)
             # the value at t is the last segment started by t (each one overwrites the earlier ones)
-            self._t0 = [float(sg.t0) for sg in segs]
-            self._t1 = [float(sg.t1) for sg in segs]
-            self._step = [sg.kind == "step" for sg in segs]
+            self._t0 = np.array([float(sg.t0) for sg in segs])
+            self._t1 = np.array([float(sg.t1) for sg in segs])
+            self._step = np.array([sg.kind == "step" for sg in segs], dtype=np.bool_)
             # row -1 (no segment started yet): "end" = the start
             self._tables = (np.array([sg.start for sg in segs] + [start], dtype=float).reshape(n + 1, 4),
                             np.array([sg.end for sg in segs] + [start], dtype=float).reshape(n + 1, 4))
@@ -99,18 +123,12 @@ class TrajectoryGuidance:
         tab = self._tables
         if tab is None:
             return self.trajectory(t)
-        i = bisect.bisect_right(self._t0, t) - 1
-        pos, vel, acc = np.empty(4), np.empty(4), np.empty(4)
-        if i < 0 or self._step[i] or t >= self._t1[i]:
-            _segment_kernel(i, True, 0.0, 0.0, 0.0, 1.0, 1.0, tab[0], tab[1], pos, vel, acc)
-        else:        # Trajectory.__call__'s scalar arithmetic, verbatim
-            t0 = self._t0[i]
-            T = self._t1[i] - t0
-            tau = (t - t0) / T
-            _segment_kernel(i, False, 10 * tau**3 - 15 * tau**4 + 6 * tau**5,
-                            30 * tau**2 - 60 * tau**3 + 30 * tau**4, 60 * tau - 180 * tau**2 + 120 * tau**3,
-                            T, T**2, tab[0], tab[1], pos, vel, acc)
-        return Setpoint(position=pos[:3], yaw=float(pos[3]), velocity=vel[:3], acceleration=acc[:3])
+        o = np.empty((3, 4))
+        _trajectory_kernel(float(t), self._t0, self._t1, self._step, tab[0], tab[1], _POWERS, o)
+        # Setpoint's fields set directly (its dataclass __init__ is Python-level; the values are its own)
+        sp = _new_setpoint(Setpoint)
+        sp.__dict__.update(position=o[0, :3], yaw=float(o[0, 3]), velocity=o[1, :3], acceleration=o[2, :3])
+        return sp
 
     def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput:
         return GuidanceOutput(self.setpoint(t), t >= self._land_from)
@@ -170,6 +188,9 @@ class FlightCore:
         self.ground_z = math.inf        # NED z of the centre of mass resting on the ground (from reset/landing)
         self._at_rest: bool | None = None   # what the estimator was last told (idle on the ground)
         self.record = CoreRecord()
+        # MAV_CMD_INJECT_FAILURE requests (FAILURE_UNIT, FAILURE_TYPE, instance) for the simulator, queued by the
+        # GCS command handler at step k; the shells drain them (applied from tick k + 2 in both)
+        self.fault_requests: list = []
 
     # ---- lifecycle
     def reset(self, t_us: int, position_ned, yaw: float = 0.0, on_ground: bool = True,

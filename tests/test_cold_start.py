@@ -193,7 +193,7 @@ def test_lockstep_flight_from_empty_numba_and_gain_caches(tmp_path):
               "autopilot.estimation.kernels.filter_step", "autopilot.estimation.kernels.imu_step",
               "autopilot.estimation.kernels.joseph_update", "autopilot.estimation.aiding.flow._kernel",
               "autopilot.estimation.aiding.range._kernel", "autopilot.estimation.aiding.tilt._kernel",
-              "autopilot.core._segment_kernel"):
+              "autopilot.core._trajectory_kernel"):
         assert k in warmed, k
     warmed = {k for k, sigs in reports["sitl"]["after"].items() if sigs}
     for k in ("sitl.model.rk4_step", "sitl.model.derivatives", "sitl.sensors.imu.imu_kernel",
