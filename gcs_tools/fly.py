@@ -70,7 +70,7 @@ def fly(vehicle: Vehicle, path: str, timeout_s: float = 900.0, progress: bool = 
         if p is not None:
             targets[it.seq] = p
     vehicle.upload(items)
-    vehicle.pump(0.2)
+    vehicle.pump()                   # what is waiting (the upload's ACK is in); no fixed wait
     ack = vehicle.arm_when_ready()
     if not ack.ok:
         raise GcsError(f"arming refused ({ack.name}): {'; '.join(vehicle.statustext[-2:]) or 'no reason given'}")
@@ -109,7 +109,7 @@ def fly(vehicle: Vehicle, path: str, timeout_s: float = 900.0, progress: bool = 
             break
     bar.show(len(reached), f"{vehicle.mode:<7} done", force=True)
     bar.end()
-    vehicle.pump(0.3)
+    vehicle.pump_sim(0.3, 0.3)       # the position after the disarm: 0.3 s of the vehicle's time (<= 0.3 s wall)
     lp = vehicle.last.get("LOCAL_POSITION_NED")
     final = (lp.x, lp.y) if lp is not None else (math.nan, math.nan)
     last_target = targets[max(targets)] if targets else (0.0, 0.0)

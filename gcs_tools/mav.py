@@ -157,6 +157,20 @@ class Vehicle:
         if time.monotonic() - getattr(self, "_hb_sent", 0.0) > 1.0:
             self.heartbeat()
 
+    def pump_sim(self, sim_s: float, wall_s: float) -> None:
+        """Read until the vehicle's clock (``time_boot_ms``) has advanced ``sim_s`` simulated seconds, or for at
+        most ``wall_s`` wall seconds: a wait for the vehicle, not a fixed sleep (at ``--speedup 0`` the
+        vehicle's seconds pass many times faster than the wall's)."""
+        target = self.time_boot_s + sim_s
+        end = time.monotonic() + wall_s
+        while self.time_boot_s < target and (left := end - time.monotonic()) > 0:
+            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
+            if m is not None and m.get_type() != "BAD_DATA" and (not self.sysid or m.get_srcSystem() == self.sysid):
+                self._note(m)
+                if m.get_type() == "HEARTBEAT":
+                    self._hb_wall = time.monotonic()
+        self.pump()
+
     def heartbeat(self) -> None:
         self._hb_sent = time.monotonic()
         self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
@@ -209,17 +223,18 @@ class Vehicle:
     def arm(self, arm: bool = True, force: bool = False) -> Ack:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0)
 
-    def arm_when_ready(self, timeout: float = 60.0, retry_s: float = 0.5) -> Ack:
+    def arm_when_ready(self, timeout: float = 60.0, retry_s: float = 0.5, retry_sim_s: float = 0.25) -> Ack:
         """Arm, retrying while the vehicle answers TEMPORARILY_REJECTED (its estimator still aligning after
-        start-up, say) for up to ``timeout`` wall seconds; any other refusal is final.  The last ACK."""
+        start-up, say) for up to ``timeout`` wall seconds; any other refusal is final.  The last ACK.  Retries
+        every ``retry_sim_s`` of the vehicle's time (at most ``retry_s`` wall s apart): no fixed wall sleep."""
         end = time.monotonic() + timeout
         while True:
             ack = self.arm(True)
             if ack.ok or ack.result != mav.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() >= end:
                 if not ack.ok:
-                    self.pump(0.3)          # collect the STATUSTEXT that says why
+                    self.pump_sim(0.3, 0.3)     # collect the STATUSTEXT that says why
                 return ack
-            self.pump(retry_s)
+            self.pump_sim(retry_sim_s, retry_s)
 
     def set_mode(self, name: str) -> Ack:
         name = name.upper()
