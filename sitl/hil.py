@@ -48,9 +48,9 @@ the tlog's 8-byte big-endian timestamp (us: a fixed epoch, the run's start, plus
 least every 0.5 s of wall time and every simulated second.  Interrupted (Ctrl-C, SIGTERM), the run ignores
 further signals while it announces the end, flushes the record and prints its summary: one line, no traceback.
 The summary (the last line on stderr; ``DIR/sitl.json`` with ``--log DIR``; in ``--record``) holds the pacer's
-figures: ``paced``, ``periods``, ``missed_periods``, ``overruns``, ``max_late_ms`` and ``wall0_unix_s`` (the
-Unix time tick 0 went out: tick k is due at ``wall0_unix_s + t_k / X``, what telemetry latency is measured
-against).  ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
+figures: ``paced``, ``periods``, ``missed_periods``, ``overruns``, ``max_late_ms``, ``slips`` and
+``wall0_unix_s`` (the Unix time tick 0 went out: tick k is due at ``wall0_unix_s + t_k / X`` plus the slip
+before it, ``slip_log``; what telemetry latency is measured against).  ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
 """
 
 from __future__ import annotations
@@ -454,40 +454,52 @@ class SimLink:
 
 # ---------------------------------------------------------------- the real-time pacer
 class Pacer:
-    """``--speedup X`` (> 0): releases tick k's samples at wall time ``wall0 + t_k / X`` and keeps the count of
-    the periods that missed that deadline.  The only wall clock of the run besides the link timeouts.
+    """``--speedup X`` (> 0): releases tick k's samples at wall time ``wall0 + t_k / X`` and counts the periods
+    that missed that deadline.  The only wall clock of the run besides the link timeouts.
 
     A *period* is one lockstep control tick (``CONTROL_PERIOD_US``, 2 ms of simulation time, 2 / X ms of wall
     time).  Period k runs from the release of tick k's samples to the release of tick k+1's: the autopilot's
     answer to tick k-1, the plant step to x_{k+1} with it and the sampling of tick k+1 (pipelined lockstep,
     module docstring) must be done by ``wall0 + t_{k+1} / X``.  When the loop reaches the pacer for tick k+1
     after that instant, period k *missed* its deadline by the difference (its lateness): counted in
-    ``missed_periods``, the worst in ``max_late_ms`` (at ``max_late_at_s``), a run of consecutive misses once in
-``overruns``, and the lateness in ``late_ms_hist`` (< 1, 1-10, 10-100, >= 100 ms); ``overrun_log`` (in
-``DIR/sitl.json``, not on the summary line) lists each overrun as [simulation s of its first late tick,
-missed periods, max late ms], the first 20 000 of them (so a window of the flight can be judged alone).
-    A late tick is released at once, so the pacer catches up (each tick then costs its work only) and one
-    stall of D ms shows as about D / (2 / X - work) missed periods in one overrun.  ``periods`` counts the
-    deadlines checked (every tick after tick 0).  At ``--speedup 0`` (as fast as possible) there is no
-    deadline: nothing waits, nothing is counted (``paced`` False, ``missed_periods`` 0, ``max_late_ms`` None).
-    ``clock``/``sleep`` are injectable for tests; ``time.perf_counter`` (CLOCK_MONOTONIC) and ``time.sleep``."""
+    ``missed_periods``, the worst in ``max_late_ms`` (at simulation time ``max_late_at_s``), a run of
+    consecutive misses once in ``overruns``, the lateness in ``late_ms_hist`` (< 1, 1-10, 10-100, >= 100 ms).
+    ``periods`` counts the deadlines checked (every tick after tick 0).
 
-    OVERRUN_LOG_MAX = 20_000
+    Catching up is bounded: a late tick goes out at once, so after a short stall the ticks that follow run
+    back to back until the schedule is met again (the simulation stays on the wall clock; one stall of D ms
+    shows as about D / (2 / X - work) missed periods in one overrun).  A tick later than ``MAX_CATCH_UP_S``
+    (0.1 s) instead moves the schedule: ``wall0`` slips by the lateness, so an overloaded machine runs the
+    simulation slower than asked (each late period still counted) rather than piling up a backlog that it
+    would later burst through faster than real time.  ``slips`` and ``slipped_s`` count it; ``slip_log``
+    lists [simulation s, total slip s] after each slip (what maps a tick's time to its wall deadline).
+    ``overrun_log`` lists [simulation s of the first late tick, missed periods, max late ms] per overrun.
+    Both logs keep the first 20 000 rows and go to ``DIR/sitl.json`` only, not to the summary line.
 
-    def __init__(self, speedup: float, clock=time.perf_counter, sleep=time.sleep):
+    At ``--speedup 0`` (as fast as possible) there is no deadline: nothing waits and nothing is counted
+    (``paced`` False, ``missed_periods`` 0, ``max_late_ms`` None).  ``clock``/``sleep`` are injectable for tests
+    (default ``time.perf_counter``, CLOCK_MONOTONIC, and ``time.sleep``)."""
+
+    MAX_CATCH_UP_S = 0.1
+    LOG_MAX = 20_000
+
+    def __init__(self, speedup: float, clock=time.perf_counter, sleep=time.sleep,
+                 max_catch_up_s: float = MAX_CATCH_UP_S):
         self.speedup = float(speedup)
         self.clock, self.sleep = clock, sleep
-        self.wall0 = clock()
-        self.wall0_unix = time.time()      # the same instant on the Unix clock (other processes' latency stamps)
-        self.periods = self.missed = self.overruns = 0
-        self.max_late_s = 0.0
+        self.max_catch_up_s = max_catch_up_s
+        self.periods = self.missed = self.overruns = self.slips = 0
+        self.max_late_s = self.slipped_s = 0.0
         self.worst_at_us = -1               # the simulation time of the tick released latest
         self.late_hist = [0, 0, 0, 0]       # missed periods late by < 1, 1-10, 10-100, >= 100 ms
-        self.overrun_log: list = []         # [first tick's t s, missed periods, max late ms] per overrun (bounded)
+        self.overrun_log: list = []
+        self.slip_log: list = []
         self._late = False
+        self.start()
 
     def start(self) -> None:
-        """Tick 0 goes out now: the run's wall origin."""
+        """Tick 0 goes out now: the run's wall origin (on this process's clock and on the Unix clock, which other
+        processes can read: telemetry latency is measured against it)."""
         self.wall0 = self.clock()
         self.wall0_unix = time.time()
 
@@ -501,21 +513,27 @@ missed periods, max late ms], the first 20 000 of them (so a window of the fligh
             self._late = False
             self.sleep(lag)
             return
-        self.missed += 1
         late = -lag
-        log = self.overrun_log
-        if not self._late:
-            self.overruns += 1
-            self._late = True
-            if len(log) < self.OVERRUN_LOG_MAX:
-                log.append([t_us * 1e-6, 0, 0.0])
-        if log and self.overruns <= self.OVERRUN_LOG_MAX:
-            row = log[-1]
-            row[1] += 1
-            row[2] = max(row[2], late * 1e3)
+        self.missed += 1
         self.late_hist[0 if late < 1e-3 else 1 if late < 1e-2 else 2 if late < 0.1 else 3] += 1
         if late > self.max_late_s:
             self.max_late_s, self.worst_at_us = late, t_us
+        if not self._late:
+            self._late = True
+            self.overruns += 1
+            if len(self.overrun_log) < self.LOG_MAX:
+                self.overrun_log.append([t_us * 1e-6, 0, 0.0])
+        if self.overruns <= self.LOG_MAX:
+            row = self.overrun_log[-1]
+            row[1] += 1
+            row[2] = max(row[2], late * 1e3)
+        if late > self.max_catch_up_s:      # too far behind to catch up: the schedule moves (module docstring)
+            self.wall0 += late
+            self.wall0_unix += late
+            self.slips += 1
+            self.slipped_s += late
+            if len(self.slip_log) < self.LOG_MAX:
+                self.slip_log.append([t_us * 1e-6, self.slipped_s])
 
     @property
     def stats(self) -> dict:
@@ -524,14 +542,19 @@ missed periods, max late ms], the first 20 000 of them (so a window of the fligh
                 "overruns": self.overruns, "max_late_ms": self.max_late_s * 1e3 if paced else None,
                 "max_late_at_s": self.worst_at_us * 1e-6 if self.worst_at_us >= 0 else None,
                 "late_ms_hist": dict(zip(("<1", "1-10", "10-100", ">=100"), self.late_hist, strict=True)),
-                "wall0_unix_s": self.wall0_unix}
+                "slips": self.slips, "slipped_s": self.slipped_s,
+                "wall0_unix_s": self.wall0_unix - self.slipped_s}
+
+    @property
+    def logs(self) -> dict:
+        return {"overrun_log": self.overrun_log, "slip_log": self.slip_log}
 
     def summary_text(self) -> str:
         if self.speedup <= 0:
             return "no deadline (--speedup 0): missed periods n/a"
         return (f"{self.missed} of {self.periods} periods missed their deadline (max late "
-                f"{self.max_late_s * 1e3:.2f} ms, {self.overruns} overruns, late ms {'/'.join(map(str, self.late_hist))}"
-                " <1/1-10/10-100/>=100)")
+                f"{self.max_late_s * 1e3:.2f} ms, {self.overruns} overruns, {self.slips} slips of "
+                f"{self.slipped_s:.2f} s; late ms <1/1-10/10-100/>=100: {'/'.join(map(str, self.late_hist))})")
 
 
 # ---------------------------------------------------------------- the run
@@ -656,7 +679,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
     summary = {"sim_time_s": sim, "wall_time_s": wall, "cpu_s": cpu, "rtf": sim / wall if wall > 0 else None,
                "ticks": side.k + 1, "link": link.stats, "stable": side.stable, "reason": side.reason or None}
     summary.update(pacer.stats)      # missed_periods, max_late_ms, ... (Pacer: what a period is)
-    record = {**summary, "overrun_log": pacer.overrun_log}
+    record = {**summary, **pacer.logs}
     if warm is not None:
         summary["startup"] = {"warm_up_s": warm.seconds, "compiled": warm.compiled, "loaded": warm.loaded}
     if cfg.log_dir and tlog is not None:
@@ -723,6 +746,13 @@ def add_flags(ap) -> None:
                     help="pace to X times real time; 0 = as fast as possible")
     ap.add_argument("--home", default=",".join(str(v) for v in JEZERO_HOME), metavar="LAT,LON,ALT",
                     help="home, deg, deg, m (Jezero)")
+    ap.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                    help="inject a sensor or actuator fault (repeatable): KIND@START[+DURATION][:MAG][,NAME=VALUE...] "
+                         "in simulated s, e.g. gyro_stuck@30, range_dropout@20+5, rotor_sag@25:0.05, "
+                         "servo_stuck@12:servo=3. Kinds: imu_accel_bias_jump, imu_gyro_bias_jump, gyro_stuck, "
+                         "gyro_saturated, imu_drop, range_dropout, range_stuck, range_outliers, camera_loss, "
+                         "camera_frozen, servo_stuck, servo_slow, rotor_sag (sitl/faults.py). At run time: "
+                         "MAV_CMD_INJECT_FAILURE from a ground station with SIM_FAULT_EN 1")
 
 
 def config_from_args(args) -> SitlConfig:
@@ -737,8 +767,11 @@ def config_from_args(args) -> SitlConfig:
     gust = parse_floats(args.gust, 4, 4, "--gust") if args.gust else None
     if gust is not None and (gust[0] < 0 or gust[2] < 0 or gust[3] < 0):
         raise P.ParamError(f"--gust speed, start and duration must be >= 0, got {args.gust!r}")
+    from .faults import parse_faults
+
+    faults = parse_faults(args.fault)          # FaultError (a ValueError): one line, exit 2
     return SitlConfig(instance=args.instance, vehicle=args.vehicle, seed=args.seed, sets=tuple(args.set),
-                      wind=wind, gust=gust, speedup=args.speedup, home=home)
+                      wind=wind, gust=gust, speedup=args.speedup, home=home, faults=faults)
 
 
 def main(argv=None) -> int:
