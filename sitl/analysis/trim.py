@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares, root
 
 from .. import model
 from ..params import THRUST_RATIO_HOVER, EnvironmentParams, VehicleParams
@@ -156,6 +155,9 @@ def trim_hover(vehicle: VehicleParams, env: EnvironmentParams, altitude: float =
         x = quasi_steady(plant, _state(roll, pitch, 0.0, altitude, vel_ned), u, wind, rho)
         xdot, _ = plant.derivatives(x, u, wind, rho)
         return np.concatenate([xdot[7:10], xdot[10:13] * 0.1])
+
+    # scipy here, not at import: a ground start (mars-sitl) needs no trim
+    from scipy.optimize import least_squares, root
 
     guess = hover_collective_guess(vehicle, env)
     z0 = np.array([guess, 0.0, 0.0, 0.0, 0.0, 0.0])
