@@ -44,6 +44,7 @@ import time
 import numpy as np
 
 from .actuators import encode_controls
+from .core import CONTROL_PERIOD_US
 from .core import TrajectoryGuidance
 from .hil_link import HilLink, LinkError, LinkLost, build_core, initial_condition
 
@@ -317,6 +318,10 @@ def run(args) -> int:
             out = core.step(t_us, tick.samples, tick.truth if truth_fb else None)
             if gcs is not None:
                 gcs.service(t_us)
+            if core.fault_requests:      # MAV_CMD_INJECT_FAILURE: to the simulator, applied from tick k + 2
+                for unit, ftype, inst in core.fault_requests:
+                    link.send_inject_failure(unit, ftype, inst, t_us // CONTROL_PERIOD_US + 2)
+                core.fault_requests.clear()
             st = core.record.state
             link.send_command(t_us, encode_controls(out.u, out.armed), out.armed, core.record.setpoint,
                               None if st is None else (st.position, st.velocity, st.quaternion, st.rates))

@@ -241,7 +241,7 @@ class HilLink:
                 if sid != 0:
                     self.counts["other_imu_id"] += 1
                     return None
-                if fields & M.HIL_SENSOR_IMU != M.HIL_SENSOR_IMU:
+                if fields and fields & M.HIL_SENSOR_IMU != M.HIL_SENSOR_IMU:
                     self.counts["incomplete_imu"] += 1
                     self._pending.clear()
                     return None
@@ -253,7 +253,7 @@ class HilLink:
                 if not self.n_ticks:
                     self._cpu0 = time.process_time()
                 self.n_ticks += 1
-                samples = [imu]
+                samples = [imu] if fields else []      # fields 0: the clock only (a dropped IMU sample)
                 samples.extend(self._pending)
                 self._pending = []
                 truth, self._truth = self._truth, None
@@ -290,6 +290,11 @@ class HilLink:
         except Exception:      # a frame that passed the CRC but does not decode: count, drop, go on
             self.counts["decode_error"] += 1
         return None
+
+    def send_inject_failure(self, unit: int, ftype: int, instance: int, tick: int) -> None:
+        """Forward a MAV_CMD_INJECT_FAILURE to the simulator (sent with the next answer): applied from control
+        tick ``tick`` (param4, our extension: the request's step + 2, as the in-process runner applies it)."""
+        M.add_command_long(self.writer, M.MAV_CMD_INJECT_FAILURE, unit, ftype, instance, tick)
 
     def send_command(self, t_us: int, controls, armed: bool, setpoint=None, estimate=None) -> None:
         """Answer tick ``t_us``: the setpoint flown (POSITION_TARGET_LOCAL_NED), every ``estimate_every``-th

@@ -135,6 +135,7 @@ MAV_AUTOPILOT_INVALID = _mav.MAV_AUTOPILOT_INVALID
 MAV_AUTOPILOT_PX4 = _mav.MAV_AUTOPILOT_PX4                          # 12: what PX4's simulator module says
 MAV_CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL    # 511
 MAV_CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
+MAV_CMD_INJECT_FAILURE = _mav.MAV_CMD_INJECT_FAILURE                # 420: forwarded to the simulator (faults)
 MAV_RESULT_ACCEPTED = _mav.MAV_RESULT_ACCEPTED
 MAV_RESULT_DENIED = _mav.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = _mav.MAV_RESULT_UNSUPPORTED
@@ -286,6 +287,12 @@ def add_hil_sensor(w: Writer, s: ImuSample) -> None:
     g, a = s.gyro, s.accel
     w.add(HIL_SENSOR, s.t_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
           HIL_SENSOR_IMU, 0)
+
+
+def add_hil_sensor_clock(w: Writer, t_us: int) -> None:
+    """HIL_SENSOR with no field updated (fields_updated 0): the tick's clock without an IMU sample (a dropped
+    sample, ``sitl.faults`` imu_drop); the autopilot's tick then carries the other samples only."""
+    w.add(HIL_SENSOR, t_us, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
 
 
 def decode_hil_sensor(p: bytes) -> tuple[int, int, int, ImuSample]:

@@ -200,6 +200,8 @@ def _fly_lockstep(fs, controller, seed, feedback, sets, gain_sets, keep_dir, ins
                 repr(float(fs.sc.duration)), "--accept-timeout", repr(STARTUP_TIMEOUT_S)]
     for s in sets:
         sitl_cmd += ["--set", s]
+    for f in fs.faults[len(getattr(fs.sc, "faults", ())):]:     # --fault (the sitl adds the scenario's own)
+        sitl_cmd += ["--fault", f.text()]
     if keep_dir is not None:
         sitl_cmd += ["--log", str(d)]
     ap_cmd = ["-m", "autopilot", "--instance", str(inst), "--controller", controller, "--vehicle", fs.vehicle,
@@ -349,6 +351,8 @@ def main(argv=None) -> int:
         sitl_cmd += ["--wind", args.wind]
     if args.gust:
         sitl_cmd += ["--gust", args.gust]
+    for f in args.fault:
+        sitl_cmd += ["--fault", f]
     if args.log:
         sitl_cmd += ["--log", args.log]
     if args.duration:

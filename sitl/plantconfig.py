@@ -37,6 +37,7 @@ class SitlConfig:
     accept_timeout_s: float = STARTUP_TIMEOUT_S
     link_timeout_s: float = 5.0
     step_wait_s: float = STEP_WAIT_S   # a PX4 peer's tick waits this long (wall s) for its answer, then holds
+    faults: tuple = ()                 # sitl.faults.Fault (--fault), besides a scenario's own
 
 
 def parse_floats(text: str, n_min: int, n_max: int, what: str) -> tuple:
@@ -73,6 +74,7 @@ def build_plant_side(cfg: SitlConfig):
 
         fs = scenario_setup(cfg.scenario, cfg.vehicle, sets)
         v, e, sp, x0, u0 = fs.v, fs.e, fs.sensor_params, fs.x0, fs.u0
+        faults = tuple(fs.faults) + tuple(cfg.faults)
         duration = fs.sc.duration if cfg.duration is None else cfg.duration
     else:
         from .analysis.trim import trim_hover
@@ -89,8 +91,13 @@ def build_plant_side(cfg: SitlConfig):
             tr = trim_hover(v, e)
             x0, u0 = plant.hover_state(float(cfg.start.split(":", 1)[1]), tr), np.asarray(tr.u, dtype=float)
         duration = cfg.duration
+        faults = tuple(cfg.faults)
     sensors = SensorSuite(sp, cfg.seed, v)
     side = PlantSide(v, e, cfg.seed, sensors=sensors, u0=u0)
+    if faults:
+        from .faults import FaultInjector
+
+        side.faults = FaultInjector(faults, cfg.seed, sp)
     return side, x0, duration, cfg.record is not None
 
 

@@ -167,6 +167,7 @@ class PlantSide:
         self._nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
         self._w = None
         self.want_truth = True      # False: observe() returns truth None (an in-process core on its estimate)
+        self.faults = None          # sitl.faults.FaultInjector or None (no faults: the code paths of before)
 
     RING = 1024   # ticks kept with keep=False (> the chatter window)
 
@@ -244,7 +245,12 @@ class PlantSide:
         self._w = w = self.plant.wind_at(t, x)     # the wind at (t_k, x_k): logged, sensed, and the first
         self.W[i] = w                               # physics step's
         self.n = min(k + 1, len(self.T)) if self.ring else k + 1
+        faults = self.faults
+        if faults is not None:
+            faults.before_tick(k, self.plant, x)        # rotor sag, servo faults (sitl.faults)
         samples = self.sensors.sample(k, t_us, x, self.plant, w) if self.sensors is not None else ()
+        if faults is not None:
+            samples = faults.apply_samples(k, samples)
         return t_us, samples, (truth_sample(t_us, x) if self.want_truth else None)
 
     def advance(self) -> None:
@@ -260,6 +266,7 @@ class PlantSide:
         plant = self.plant
         consts, aux, bufs = plant.consts, plant._aux, self._bufs
         w = self._w
+        servo_faults = self.faults is not None and self.faults.actuators_active
         for j in range(self.sub):      # Plant.step, with the wind at t_k already evaluated by observe()
             tj = t + j * dt
             if j:
@@ -271,6 +278,8 @@ class PlantSide:
             if not math.isfinite(xnew[0] + xnew[2] + xnew[7] + xnew[10] + xnew[13]):
                 self._plant_error = f"plant state became non-finite at t = {tj:.4f} s"
                 return
+            if servo_faults:
+                self.faults.after_substep(x, xnew, dt)
             x = xnew
         self.x = x.copy()
 
@@ -278,6 +287,15 @@ class PlantSide:
         """The core's command from tick k (16 HIL controls, armed flag): it acts from t_{k+1}."""
         decode_controls(controls, armed, self.idle_collective, self._u_next)
         self.u_applied, self._u_next = self._u_next, self.u_applied
+
+    def inject(self, unit: int, ftype: int, instance: int, tick: int) -> str:
+        """A MAV_CMD_INJECT_FAILURE (FAILURE_UNIT, FAILURE_TYPE, instance) applied from control tick ``tick``
+        (``sitl.faults``); raises ``sitl.faults.FaultError`` for a pair that is not simulated."""
+        if self.faults is None:
+            from .faults import FaultInjector
+
+            self.faults = FaultInjector((), self.seed, getattr(self.sensors, "params", None))
+        return self.faults.inject_mavlink(unit, ftype, instance, tick)
 
     def command_u(self, u, armed: bool) -> None:
         """``command`` for the in-process shell: the core's u (rad) through the HIL channel encoding and
@@ -351,6 +369,17 @@ class PlantSide:
                          wall_time_s=time.perf_counter() - self._wall0)
 
 
+def _inject_requests(side: PlantSide, requests: list) -> None:
+    from .faults import FaultError
+
+    for unit, ftype, instance in requests:
+        try:
+            side.inject(unit, ftype, instance, side.k + 2)
+        except FaultError:
+            pass             # not simulated: the autopilot has already answered (its table is the same)
+    requests.clear()
+
+
 class InProcessRunner:
     """The in-process shell: ``PlantSide`` + the flight core, wired directly (no sockets).
 
@@ -385,8 +414,11 @@ class InProcessRunner:
         pos, yaw = initial_condition(truth)
         core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
         side.want_truth = core.feedback == "truth"     # the filter never sees the truth: skip making it
+        requests = getattr(core, "fault_requests", None)
         while True:
             out = step(t_us, samples, truth)
+            if requests:       # MAV_CMD_INJECT_FAILURE at step k: from tick k + 2, as over the lockstep link
+                _inject_requests(side, requests)
             rec = core.record
             sp, st, sat = rec.setpoint, rec.state, out.saturated
             advance()

@@ -41,7 +41,7 @@ from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from . import kernels as K
 from .aiding import Measurement, flow, leveling, stationary, tilt
 from .aiding import range as rng
-from .health import SOURCES, EstimatorStatus, ImuStatus, SourceCounters
+from .health import CRITICAL, SOURCES, EstimatorStatus, ImuStatus, SensorMonitor, SourceCounters
 from .params import EkfParams
 from .timecheck import CameraTimeCheck
 
@@ -122,6 +122,7 @@ class NavFilter:
         self._at_rest: bool | None = None     # None: follow on_ground (nobody said otherwise)
         self._camera = True
         self._rec = None                      # FilterRecord (record.py) or None
+        self._mon = SensorMonitor(p.imu_dt)   # sensor-fault checks on the raw samples (health.py)
 
     # ------------------------------------------------------------------ setup
     def attach_record(self, record) -> None:
@@ -191,6 +192,7 @@ class NavFilter:
         self._settle_us = self.p.gnd_settle * 1e6
         self._imu_n = self._imu_irregular = self._imu_dropped = 0
         self._tc = CameraTimeCheck(self.p, self._time_checks)
+        self._mon = SensorMonitor(self.p.imu_dt)
         self._align_n = 0
         self._align_sum = np.zeros(6)
         self._align_sq = np.zeros(3)        # sum of squared gyro (the bias prior from the alignment)
@@ -292,22 +294,24 @@ class NavFilter:
         # tuple); other samples through a type -> method table built by reset()
         if self._rec is not None:
             self._rec.events.append(sample)
-        if type(sample) is ImuSample and self._aligned:
-            self._imu_n += 1
-            t_us, g, a = sample
-            flags = _imu_step(*self._imu_arrays, float(t_us), g[0], g[1], g[2], a[0], a[1], a[2])
-            if flags:
-                if flags & _IMU_DROPPED:
-                    self._imu_dropped += 1
-                    return
-                self._t_now = t_us
-                if flags & _IMU_DT_IRREGULAR:
-                    self._imu_irregular += 1
-                if flags & _IMU_DELTA_DONE:
-                    self._run_filter()
-            else:
-                self._t_now = t_us
-            return
+        if type(sample) is ImuSample:
+            sample = self._mon.imu(sample)         # gaps, stuck, saturated (a clipped axis holds its last value)
+            if self._aligned:
+                self._imu_n += 1
+                t_us, g, a = sample
+                flags = _imu_step(*self._imu_arrays, float(t_us), g[0], g[1], g[2], a[0], a[1], a[2])
+                if flags:
+                    if flags & _IMU_DROPPED:
+                        self._imu_dropped += 1
+                        return
+                    self._t_now = t_us
+                    if flags & _IMU_DT_IRREGULAR:
+                        self._imu_irregular += 1
+                    if flags & _IMU_DELTA_DONE:
+                        self._run_filter()
+                else:
+                    self._t_now = t_us
+                return
         h = self._dispatch.get(type(sample))
         if h is None:
             if not self._reset_done:
@@ -383,6 +387,9 @@ class NavFilter:
         if s.t_us < self._t_filter - self._half_pred_us:
             src.invalid += 1                     # too late for the fusion horizon
             return
+        if not self._mon.range_ok(s, not self._on_ground):
+            src.invalid += 1                     # the same reading for too long in flight: stuck (health.py)
+            return
         self._push(float(s.t_us), _RANGE, s)
 
     def _on_flow(self, s: FlowSample) -> None:
@@ -396,6 +403,9 @@ class NavFilter:
         if s.quality < self.p.flow_min_qual or s.integration_us <= 0 or not (
                 math.isfinite(s.flow_x) and math.isfinite(s.flow_y)):
             src.invalid += 1
+            return
+        if not self._mon.flow_ok(s, self._t_now):
+            src.invalid += 1                     # frozen images: zero flow frame after frame (health.py)
             return
         t_mid = s.t_us - 0.5 * s.integration_us
         if t_mid < self._t_filter - self._half_pred_us:
@@ -696,6 +706,8 @@ class NavFilter:
             reasons.append("height_sd")
         if float(np.hypot(sd[6], sd[7])) > p.tilt_sd_max:
             reasons.append("tilt_sd")
+        faults = self._mon.flags(int(self._t_now), not on_ground, self._camera, src["range"].rejected)
+        reasons.extend(f for f in faults if f in CRITICAL)
         return EstimatorStatus(
             t_us=int(self._t_now), aligned=self._aligned, on_ground=self._on_ground,
             camera_enabled=self._camera, healthy=not reasons, reasons=tuple(reasons),
@@ -703,4 +715,4 @@ class NavFilter:
             tilt=src["tilt"].snapshot(tilt_ok, False), ground=src["ground"].snapshot(gnd_ok, gnd_req), level=src["level"].snapshot(lvl_ok, lvl_req),
             time_checks=self._tc.snapshot(),
             imu=ImuStatus(self._imu_n, self._imu_irregular, self._imu_dropped),
-            cov_diag=diag, filter_t_us=int(t), heading_aided=False)
+            cov_diag=diag, filter_t_us=int(t), heading_aided=False, faults=faults)

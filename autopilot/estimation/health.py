@@ -50,6 +50,7 @@ class EstimatorStatus(NamedTuple):
     # on the gyro, its variance grows, and it is reported as unaided (PX4 EKF2 says the same of a yaw
     # without a magnetometer or GNSS yaw); the zero-rate aiding at rest observes the yaw-rate bias, not heading
     heading_aided: bool = False
+    faults: tuple[str, ...] = ()  # sensor faults the monitor flags now (``SensorMonitor``; CRITICAL ones in reasons)
 
     def innovation_rejects(self) -> dict[str, int]:
         """Innovation-gate rejects per source (plus camera samples rejected by the time checks)."""
@@ -93,3 +94,125 @@ class SourceCounters:
     def snapshot(self, healthy: bool, required: bool) -> SourceStatus:
         return SourceStatus(healthy, required, self.samples, self.fused, self.rejected, self.invalid,
                             self.consecutive, self.last_fused_us, self.ratio, self.resets)
+
+
+# ---------------------------------------------------------------- sensor-fault monitor
+GYRO_FULL_SCALE = 2000.0 * 3.141592653589793 / 180.0   # rad/s: the BMI-160's range (a reading there is clipped)
+GYRO_STUCK_N = 50          # identical 3-axis gyro readings in a row (0.1 s at 500 Hz): stuck (noise repeats
+                           # all three 16-bit axes 50 times with a probability below 1e-30)
+IMU_GAP_WINDOW_US = 200_000
+IMU_GAP_MAX = 10           # samples missing in the window (10 % at 500 Hz): IMU dropping samples
+RANGE_STUCK_N = 25         # identical rangefinder readings in a row in flight (0.5 s at 50 Hz; noise 2.5 cm, 1 cm steps)
+RANGE_OUTLIER_WINDOW_US = 2_000_000
+RANGE_OUTLIER_N = 3        # gate rejects in the window: outliers or a drifting height (degraded, not unhealthy)
+FLOW_FROZEN_N = 3          # frames in a row with exactly zero image flow and features tracked: frozen images
+CAMERA_LOST_US = 300_000   # no camera sample for this long in flight (frames every 34 ms): camera lost
+IMU_SILENT_US = 20_000     # another sensor's sample this long after the last IMU sample: IMU samples dropped
+HOLD_US = 300_000          # a flag stays up this long after its last evidence (a short burst: flagged, announced,
+                           # cleared before the estimator failsafe's 1 s)
+CRITICAL = frozenset({"gyro_stuck", "gyro_saturated", "imu_dropped", "range_stuck", "camera_frozen", "camera_lost"})
+
+
+class SensorMonitor:
+    """Checks on the raw samples before the filter uses them: named sensor faults (``flags``), the critical
+    ones also unhealthy reasons of the filter (``CRITICAL``: the estimator failsafe lands), and the samples it
+    keeps from the filter (a saturated gyro axis holds its last good value; stuck ranges, frozen frames are
+    refused).  Simulation time only (the samples' stamps)."""
+
+    __slots__ = ("dt_us", "last_imu_us", "gaps", "missing", "g_last", "g_good", "same_g", "until", "r_last",
+                 "same_r", "rej_hist", "zero_flow", "last_flow_us", "counts")
+
+    def __init__(self, imu_dt_s: float) -> None:
+        self.dt_us = imu_dt_s * 1e6
+        self.last_imu_us = -1
+        self.gaps: list[tuple[int, int]] = []       # (t_us, samples missing before it)
+        self.missing = 0
+        self.g_last = None
+        self.g_good = (0.0, 0.0, 0.0)
+        self.same_g = 0
+        self.until: dict[str, int] = {}            # flag -> t_us it holds until
+        self.r_last = None
+        self.same_r = 0
+        self.rej_hist: list[tuple[int, int]] = []
+        self.zero_flow = 0
+        self.last_flow_us = -1
+        self.counts = {"imu_missing": 0, "gyro_saturated": 0, "range_stuck": 0, "flow_frozen": 0}
+
+    def _raise(self, flag: str, t_us: int) -> None:
+        self.until[flag] = t_us + HOLD_US
+
+    def imu(self, s):
+        """-> the sample the filter should use (a saturated axis replaced by its last good value)."""
+        t, g = s.t_us, s.gyro
+        last = self.last_imu_us
+        if last >= 0 and t - last > 1.5 * self.dt_us:
+            n = int(round((t - last) / self.dt_us)) - 1
+            self.missing += n
+            self.counts["imu_missing"] += n
+            self.gaps.append((t, n))
+        gaps = self.gaps
+        while gaps and gaps[0][0] < t - IMU_GAP_WINDOW_US:
+            self.missing -= gaps.pop(0)[1]
+        if self.missing >= IMU_GAP_MAX:
+            self._raise("imu_dropped", t)
+        self.last_imu_us = t
+        if g == self.g_last:
+            self.same_g += 1
+            if self.same_g >= GYRO_STUCK_N:
+                self._raise("gyro_stuck", t)
+        else:
+            self.same_g = 0
+            self.g_last = g
+        lim = 0.999 * GYRO_FULL_SCALE
+        if abs(g[0]) >= lim or abs(g[1]) >= lim or abs(g[2]) >= lim:
+            self._raise("gyro_saturated", t)
+            self.counts["gyro_saturated"] += 1
+            h = self.g_good
+            g = tuple(h[i] if abs(g[i]) >= lim else g[i] for i in range(3))
+            return type(s)(t, g, s.accel)
+        self.g_good = g
+        return s
+
+    def _imu_silent(self, t_us: int) -> None:
+        if self.last_imu_us >= 0 and t_us - self.last_imu_us > IMU_SILENT_US:
+            self._raise("imu_dropped", t_us)
+
+    def range_ok(self, s, flying: bool) -> bool:
+        self._imu_silent(s.t_us)
+        d = s.distance_m
+        if d == self.r_last:
+            self.same_r += 1
+        else:
+            self.same_r = 0
+            self.r_last = d
+        if flying and self.same_r >= RANGE_STUCK_N:
+            self._raise("range_stuck", s.t_us)
+            self.counts["range_stuck"] += 1
+            return False
+        return True
+
+    def flow_ok(self, s, t_now_us: int) -> bool:
+        self.last_flow_us = t_now_us
+        if s.quality > 0 and s.flow_x == 0.0 and s.flow_y == 0.0:
+            self.zero_flow += 1
+            if self.zero_flow >= FLOW_FROZEN_N:
+                self._raise("camera_frozen", s.t_us)
+                self.counts["flow_frozen"] += 1
+                return False
+        else:
+            self.zero_flow = 0
+        return True
+
+    def flags(self, t_us: int, flying: bool, camera: bool, range_rejects: int) -> tuple[str, ...]:
+        """The sensor faults flagged at ``t_us`` (``flying``: in the air; ``camera``: camera samples in use;
+        ``range_rejects``: the rangefinder's gate rejects so far)."""
+        h = self.rej_hist
+        if not h or h[-1][1] != range_rejects:
+            h.append((t_us, range_rejects))
+        while len(h) > 1 and h[1][0] < t_us - RANGE_OUTLIER_WINDOW_US:
+            h.pop(0)
+        if flying and range_rejects - h[0][1] >= RANGE_OUTLIER_N:
+            self._raise("range_rejects", t_us)
+        if flying and camera and self.last_flow_us >= 0 and t_us - self.last_flow_us > CAMERA_LOST_US:
+            self._raise("camera_lost", t_us)
+        return tuple(sorted(f for f, u in self.until.items() if t_us <= u))

@@ -39,6 +39,15 @@ GLOBAL_AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
 GLOBAL_REL_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
+# MAV_CMD_INJECT_FAILURE: the (FAILURE_UNIT, FAILURE_TYPE) pairs the simulator models (sitl.faults.MAVLINK_MAP,
+# a test checks the two agree: the autopilot does not import the simulator); FAILURE_TYPE_OK (0) on any of these
+# units clears its faults
+FAULT_PARAM = "SIM_FAULT_EN"
+SIMULATED_FAILURES = frozenset({(0, 1), (0, 2), (0, 3), (0, 4), (0, 7), (1, 1), (1, 4), (1, 7), (5, 1), (5, 2),
+                                (6, 1), (6, 2), (7, 1), (7, 2), (7, 3), (7, 4), (101, 5), (102, 2), (102, 5)})
+FAILURE_UNITS = frozenset(u for u, _ in SIMULATED_FAILURES)
+
+
 class Cmd(NamedTuple):
     """A command from either message, normalised: lat/lon in deg (NaN if absent), alt as ``frame`` says."""
 
@@ -146,6 +155,7 @@ class CommandHandler:
             c.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_interval,
             c.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
             c.MAV_CMD_PREFLIGHT_STORAGE: self._storage,
+            c.MAV_CMD_INJECT_FAILURE: self._inject_failure,
         }
 
     def execute(self, cmd: Cmd) -> Result:
@@ -279,6 +289,25 @@ class CommandHandler:
             store.load(store.path)
         except ParamFileError as exc:
             return Result(FAILED, f"parameters not read (kept): {exc}")
+        return Result(ACCEPTED)
+
+    def _inject_failure(self, cmd: Cmd) -> Result:
+        """MAV_CMD_INJECT_FAILURE (p1 FAILURE_UNIT, p2 FAILURE_TYPE, p3 instance), refused unless SIM_FAULT_EN is
+        1; queued for the simulator on the flight core (``core.fault_requests``), which applies it from the
+        control tick after next (``sitl.faults``)."""
+        store = self.params
+        if store is None or FAULT_PARAM not in store or store.get(FAULT_PARAM) < 0.5:
+            return Result(DENIED, f"INJECT_FAILURE: failure injection is off ({FAULT_PARAM} 0)")
+        if _nan(cmd.p1) or _nan(cmd.p2):
+            return Result(DENIED, "INJECT_FAILURE: no failure unit or type")
+        unit, ftype = int(cmd.p1), int(cmd.p2)
+        inst = 0 if _nan(cmd.p3) else int(cmd.p3)
+        if (unit, ftype) not in SIMULATED_FAILURES and not (ftype == 0 and unit in FAILURE_UNITS):
+            return Result(UNSUPPORTED, f"INJECT_FAILURE: unit {unit} type {ftype} is not simulated")
+        requests = getattr(getattr(self.nav, "core", None), "fault_requests", None)
+        if requests is None:
+            return Result(FAILED, "INJECT_FAILURE: no simulator behind this vehicle")
+        requests.append((unit, ftype, inst))
         return Result(ACCEPTED)
 
     def _request_message(self, cmd: Cmd) -> Result:

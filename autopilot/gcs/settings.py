@@ -38,6 +38,9 @@ class GcsParams:
                              "HOME_POSITION, GPS_GLOBAL_ORIGIN (sim-time Hz; also on change)")
     param_pace: int = param(4, "1/step", 1, 50, "GCS_PARAM_PACE",
                             "PARAM_VALUEs sent per control step while streaming the parameter list")
+    fault_en: int = param(0, "-", 0, 1, "SIM_FAULT_EN",
+                          "1: MAV_CMD_INJECT_FAILURE (420) is forwarded to the simulator (sitl.faults); 0: DENIED "
+                          "(PX4's SYS_FAILURE_EN)")
 
 
 # stream groups: parameter field -> MAVLink message names it sets the default rate of

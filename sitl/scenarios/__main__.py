@@ -44,6 +44,9 @@ def main(argv=None) -> int:
                         "over the HIL link at --speedup 0 (same flight for one seed)")
     r.add_argument("--tlog", default=None, metavar="DIR",
                    help="lockstep: keep DIR/flight.tlog and the processes' records")
+    r.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="sensor/actuator fault, repeatable: KIND@START[+DURATION][:MAG][,NAME=VALUE...] "
+                        "(mars-sitl --help, sitl/faults.py)")
     r.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.cmd == "list":
@@ -61,7 +64,7 @@ def main(argv=None) -> int:
         try:
             res = run_scenario(args.name, args.controller, args.vehicle, args.seed, sets, args.plot,
                                gain_sets=args.gain, log_path=args.log, feedback=args.feedback,
-                               shell=args.shell, tlog_dir=args.tlog)
+                               shell=args.shell, tlog_dir=args.tlog, faults=args.fault)
         except ScenarioError as exc:
             raise ControllerError(str(exc)) from None
         except LaunchError as exc:

@@ -205,7 +205,7 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
                  sets: list[str] | None = None, plot_dir: str | None = None, gains=None,
                  gain_sets: list[str] | None = None, log_path: str | None = None, feedback: str = "truth",
                  shell: str = "inprocess", tlog_dir: str | None = None, duration: float | None = None,
-                 ekf: dict | None = None) -> dict:
+                 ekf: dict | None = None, faults=()) -> dict:
     """Fly a scenario.  ``feedback`` truth|ekf (ekf: the sensors and the navigation filter in the loop);
     ``shell`` inprocess|lockstep (lockstep: through the sitl and autopilot processes over the HIL link at
     --speedup 0, same flight bit for bit; ``tlog_dir`` keeps its logs).  ``ekf``: navigation-filter parameter
@@ -214,7 +214,7 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
         raise ScenarioError(f"unknown feedback {feedback!r}: choose one of {', '.join(FEEDBACKS)}")
     if shell not in SHELLS:
         raise ScenarioError(f"unknown shell {shell!r}: choose one of {', '.join(SHELLS)}")
-    fs = scenario_setup(name, vehicle, sets, duration)
+    fs = scenario_setup(name, vehicle, sets, duration, faults)     # faults: sitl.faults text forms (--fault)
     v, e, sc, rest, values = fs.v, fs.e, fs.sc, fs.rest, fs.values
     model = HoverModel.load(vehicle)
     base = default_gains(controller, vehicle) if gains is None else gains
@@ -249,6 +249,10 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
             nav_rec = FilterRecord()          # every input, fusion and the state at 20 Hz (reads only)
             estimator.attach_record(nav_rec)
         runner = InProcessRunner(v, e, core, seed=seed, u0=fs.u0, sensors=sensors)
+        if fs.faults:
+            from ..faults import FaultInjector
+
+            runner.side.faults = FaultInjector(fs.faults, seed, fs.sensor_params)
         log = runner.run(fs.x0, sc.duration, on_ground=fs.on_ground)
         core_landed = core.landed
         if estimator is not None:

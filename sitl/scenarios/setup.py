@@ -37,11 +37,13 @@ class FlightSetup:
     on_ground: bool
     rest: float                # NED z of the CoM resting on the ground
     values: dict               # the parameter overrides applied (scenario defaults + --set)
+    faults: tuple = ()         # sitl.faults.Fault: the scenario's own (its ``faults`` key) + --fault
 
 
 def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None = None,
-                   duration: float | None = None) -> FlightSetup:
-    """The scenario's plant setup; ``duration`` (s) cuts the flight short (None: the scenario's own)."""
+                   duration: float | None = None, faults=()) -> FlightSetup:
+    """The scenario's plant setup; ``duration`` (s) cuts the flight short (None: the scenario's own);
+    ``faults``: ``sitl.faults.Fault`` or their text forms, after the scenario's own."""
     if name not in NAMES:
         raise ScenarioError(f"unknown scenario {name!r}: choose one of {', '.join(NAMES)}")
     v0, e0 = P.preset(vehicle)
@@ -64,7 +66,14 @@ def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None
     else:
         x0 = plant.resting_state()
         u0 = None   # idle
-    return FlightSetup(name, vehicle, v, e, sp, sc, x0, u0, sc.start == "ground", float(rest), values)
+    from ..faults import Fault, FaultError, fault_from_dict, parse_fault
+
+    try:
+        fl = tuple(fault_from_dict(f) if isinstance(f, dict) else f for f in getattr(sc, "faults", ()))
+        fl += tuple(f if isinstance(f, Fault) else parse_fault(f) for f in faults)
+    except FaultError as exc:
+        raise ScenarioError(str(exc)) from None
+    return FlightSetup(name, vehicle, v, e, sp, sc, x0, u0, sc.start == "ground", float(rest), values, fl)
 
 
 __all__ = ["FlightSetup", "ScenarioError", "scenario_setup"]

@@ -16,6 +16,7 @@ import numpy as np
 
 SENSOR_DOMAIN = 0x53454E53  # "SENS"
 IMU_ID, RANGE_ID, CAMERA_ID, INCLINOMETER_ID = 1, 2, 3, 4
+FAULT_ID = 5            # sitl.faults: the injected faults' own draws (imu_drop, range_outliers)
 BLOCK = 4096
 
 
