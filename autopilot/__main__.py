@@ -45,8 +45,8 @@ import numpy as np
 
 from .actuators import encode_controls
 from .core import CONTROL_PERIOD_US
-from .core import TrajectoryGuidance
 from .hil_link import HilLink, LinkError, LinkLost, build_core, initial_condition
+from .navigation.planned import planned_guidance
 
 BASE_PORT = 4560
 MAX_INSTANCE = 254                       # sysid 1 + N <= 255; ports 4560-4814 (GCS 14550 + 10 N)
@@ -311,8 +311,8 @@ def run(args) -> int:
                 if args.check == "hover":
                     traj, land_at = hover_check_trajectory(pos, yaw)
                     check = HoverCheck(land_at, float(pos[2]))
-                if traj is not None:
-                    core.guidance = TrajectoryGuidance(traj, land_at)
+                if traj is not None:   # the plan, under the camera-time failsafe on the filter (as in process)
+                    core.guidance = planned_guidance(core, traj, land_at)
                 core.reset(t_us, pos, yaw, on_ground=not args.airborne, armed=armed)
                 link.want_truth = truth_fb      # on its filter the core needs the truth only for the start
             out = core.step(t_us, tick.samples, tick.truth if truth_fb else None)
@@ -358,6 +358,9 @@ def run(args) -> int:
                                            core.estimator.status.innovation_rejects().items()}
         except Exception as exc:   # the status needs a reset filter: a run that never started has none
             extra["innovation_rejects_error"] = str(exc)
+    report_fault = getattr(core.guidance, "report", None)
+    if report_fault is not None and report_fault() is not None:
+        extra["camera_time_fault"] = report_fault()       # the failsafe's account (scenario JSON)
     if rec is not None:
         rec.save(args.record, core, extra)
     finish(warm, "autopilot")       # a warning line if anything compiled inside the flight

@@ -15,13 +15,13 @@ import numpy as np
 
 from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
-from autopilot.core import TrajectoryGuidance
 from autopilot.estimation import EkfParams
 from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
+from autopilot.navigation.planned import planned_guidance
 from sitl.plant import quat_to_dcm_batch, tilt_angle
 from sitl.runner import InProcessRunner
-from sitl.scenarios.run import TimeFaultLanding, est_metrics, innovation_rejects, metrics, scenario_setup
+from sitl.scenarios.run import est_metrics, innovation_rejects, metrics, scenario_setup
 from sitl.sensors import SensorSuite
 
 
@@ -33,6 +33,7 @@ class EkfFlight:
     statuses: list              # EstimatorStatus at status_t
     landed: bool
     landing_from_s: float | None   # the time-fault landing started (None: flew the scenario)
+    camera_time_fault: dict | None = None   # the failsafe's account (PlannedFlight.report), as in the JSON
 
     def status_at(self, t: float):
         return self.statuses[min(int(np.searchsorted(self.status_t, t)), len(self.statuses) - 1)]
@@ -64,9 +65,9 @@ def fly(name: str, seed: int = 0, sets: list[str] | None = None, ekf: dict | Non
     model = HoverModel.load("ingenuity")
     ctrl = make_controller(controller, model, default_gains(controller, "ingenuity"))
     params = EkfParams().replace(**ekf) if ekf else None
-    core = build_core(model, ctrl, TrajectoryGuidance(fs.sc.trajectory, fs.sc.land_at), "ekf", params)
+    core = build_core(model, ctrl, None, "ekf", params)
+    core.guidance = planned_guidance(core, fs.sc.trajectory, fs.sc.land_at)    # as run_scenario (both shells)
     est = core.estimator
-    core.guidance = TimeFaultLanding(core.guidance, est, fs.rest)
     every_us = int(round(status_every_s * 1e6))
     ts: list[float] = []
     sts: list = []
@@ -86,4 +87,6 @@ def fly(name: str, seed: int = 0, sets: list[str] | None = None, ekf: dict | Non
     fig = {**metrics(log, fs.sc, fs.e), **est_metrics(log), "innovation_rejects": innovation_rejects(est),
            "stable": bool(log.stable)}
     left = bool(log.state[:, 2].min() < fs.rest - 0.1)
-    return EkfFlight(fig, log, np.array(ts), sts, bool(core.landed and left), core.guidance.fault_t)
+    rep = core.guidance.report()
+    return EkfFlight(fig, log, np.array(ts), sts, bool(core.landed and left),
+                     None if rep is None else rep["landing_from_s"], rep)

@@ -6,7 +6,9 @@ References are NED positions (m) of the centre of mass plus yaw (rad).  ``hover-
 continuous, zero at each waypoint) between holds, peak speed <= 3.2 m/s, so that tracking error is
 meaningful.  Its gust is the thesis's: 10 m/s horizontal (toward north, the x axis), 3 s, at t = 42 s,
 during the return leg.  ``flight6`` replays Ingenuity's sixth flight (scaled) with its camera timestamp
-fault: fly it with ``--feedback ekf`` (the fault lives in the camera pipeline).
+fault, ``flight53`` Ingenuity's 53rd (scaled) with its vision/IMU desync: fly them with ``--feedback ekf`` (the
+faults live in the camera pipeline; the flight software's response is the navigator's camera-time failsafe,
+``autopilot.navigation.planned``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from autopilot.guidance.trajectory import AXES, Move, Segment, Trajectory
 
-__all__ = ["AXES", "FLIGHT6_FAULT_AT_S", "Move", "NAMES", "Scenario", "Segment", "Trajectory", "build"]
+__all__ = ["AXES", "FLIGHT53_DESYNC_AT_S", "FLIGHT6_FAULT_AT_S", "Move", "NAMES", "Scenario", "Segment", "Trajectory", "build"]
 
 
 @dataclass
@@ -108,8 +110,27 @@ def build(name: str, rest_d: float) -> Scenario:
                         "a camera frame lost at t = 20 s and every later frame stamped one frame late", 74.0,
                         "ground", 0.0, traj, env_defaults={"cam_timestamp_fault_at_s": FLIGHT6_FAULT_AT_S},
                         land_at=70.0)
+    if name == "flight53":
+        # Ingenuity's 53rd flight (../shared/reference/ingenuity-data.md, in-flight anomalies), scaled to keep CI
+        # short: plan 203 m north in about 137 s at up to 2.5 m/s; images and IMU fell out of sync and the
+        # flight software landed at once after 142.5 m (70 % of the way) and 74.9 s.  Here 10 m up, 40 m north
+        # in 30 s (minimum jerk: peak 2.5 m/s), land; the camera clock drifts from the IMU's from t = 28 s
+        # (68 % of the leg, 27 m north, at 2.2 m/s): the sensors' cam_desync_at_s at cam_desync_rate.
+        g = rest_d
+        h53 = 10.0
+        start = [0.0, 0.0, g, 0.0]
+        traj = _path(start, [
+            (2.0, 9.0, [0.0, 0.0, -h53, 0.0]),                    # climb to 10 m
+            (10.0, 40.0, [40.0, 0.0, -h53, 0.0]),                 # 40 m north, up to 2.5 m/s
+            (42.0, 52.0, [40.0, 0.0, g, 0.0]),                    # land (the plan)
+        ])
+        return Scenario(name, "Flight 53 scaled: 10 m up, 40 m north at up to 2.5 m/s, land; navigation-camera "
+                        "stamps drift from the IMU clock from t = 28 s (images and IMU out of sync)", 56.0,
+                        "ground", 0.0, traj, env_defaults={"cam_desync_at_s": FLIGHT53_DESYNC_AT_S},
+                        land_at=52.0)
     raise KeyError(name)
 
 
 FLIGHT6_FAULT_AT_S = 20.0   # s: the lost frame of the flight6 scenario
-NAMES = ("hover-steps", "large-steps", "complex-gust", "flight6")
+FLIGHT53_DESYNC_AT_S = 28.0  # s: the flight53 scenario's camera clock starts drifting from the IMU's
+NAMES = ("hover-steps", "large-steps", "complex-gust", "flight6", "flight53")

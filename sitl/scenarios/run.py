@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.control.base import Setpoint
 from autopilot.control.gains import override_gains
 from autopilot.control.registry import make_controller
 from autopilot.control.tuning_defaults import default_gains
-from autopilot.core import FEEDBACKS, GuidanceOutput, TrajectoryGuidance
+from autopilot.core import FEEDBACKS
 from autopilot.hil_link import build_core
 from autopilot.hover_model import HoverModel
+from autopilot.navigation.planned import planned_guidance
 
 from .. import params as P
 from ..plant import quat_to_dcm_batch, quat_to_euler, tilt_angle
@@ -24,6 +24,7 @@ from . import AXES, Scenario
 from .setup import FlightSetup, ScenarioError, scenario_setup  # noqa: F401 (re-exported: the scenario API)
 
 SETTLE_BAND = 0.02  # 2 % of the move
+AIRBORNE_M = 0.05   # m: the CoM this far above its resting height is in the air (fault figures)
 SHELLS = ("inprocess", "lockstep")
 
 
@@ -97,51 +98,37 @@ def metrics(log, sc: Scenario, env: P.EnvironmentParams) -> dict:
     }
 
 
-class TimeFaultLanding:
-    """Guidance of the in-process scenario flights with the filter: the scenario's trajectory until the
-    navigation filter latches a camera time fault, then a controlled landing where the estimate says the
-    vehicle is: brake at ``brake_accel`` to a stop (constant deceleration from the estimated velocity),
-    then descend at ``descent_rate`` to the resting height and touch down.  This is Ingenuity's Flight-53
-    response (vision/IMU inconsistency -> immediate safe landing) and what the navigator's estimator
-    failsafe does for missions in the autopilot process.  The status is read every ``check_every`` s
-    (flight-software data, no truth)."""
-
-    def __init__(self, inner: TrajectoryGuidance, estimator, rest_z: float, descent_rate: float = 1.0,
-                 brake_accel: float = 0.5, check_every: float = 0.1):
-        self.inner = inner
-        self.estimator = estimator
-        self.rest_z = float(rest_z)
-        self.descent_rate = float(descent_rate)
-        self.brake_accel = float(brake_accel)
-        self.check_every = check_every
-        self._next_check = 0.0
-        self.fault_t: float | None = None
-        self._p0 = self._v0 = np.zeros(3)
-        self._tb = 0.0
-        self._yaw = 0.0
-
-    def update(self, t: float, est, landed: bool) -> GuidanceOutput:
-        if self.fault_t is None:
-            if t >= self._next_check:
-                self._next_check = t + self.check_every
-                if self.estimator.status.time_checks.fault:
-                    self.fault_t = t
-                    self._p0 = np.array(est.position, dtype=float)
-                    self._v0 = np.array([est.velocity[0], est.velocity[1], 0.0], dtype=float)
-                    self._tb = max(0.5, float(np.hypot(self._v0[0], self._v0[1])) / self.brake_accel)
-                    self._yaw = float(self.inner.trajectory(t).yaw)
-            if self.fault_t is None:
-                return self.inner.update(t, est, landed)
-        s, tb, p0, v0 = t - self.fault_t, self._tb, self._p0, self._v0
-        if s < tb:       # braking: v = v0 (1 - s/tb), constant deceleration
-            pos = p0 + v0 * (s - s * s / (2.0 * tb))
-            return GuidanceOutput(Setpoint(position=pos, yaw=self._yaw, velocity=v0 * (1.0 - s / tb),
-                                           acceleration=-v0 / tb), False)
-        hold = p0 + v0 * (tb / 2.0)
-        z = min(self.rest_z, p0[2] + self.descent_rate * (s - tb))
-        down = z >= self.rest_z
-        return GuidanceOutput(Setpoint(position=np.array([hold[0], hold[1], z]), yaw=self._yaw,
-                                       velocity=np.array([0.0, 0.0, 0.0 if down else self.descent_rate])), down)
+def fault_figures(log, fs: FlightSetup, ctf: dict) -> dict:
+    """The anomaly's figures from the truth (``log``) around the flight software's own account (``ctf``, what
+    ``PlannedFlight.report`` gives): when the sensor fault started (``fault_at_s``, the scenario's
+    ``cam_desync_at_s`` or ``cam_timestamp_fault_at_s``), the detection delay, the horizontal distance from
+    the point of detection to the touchdown point, the time from detection to touchdown, the largest tilt
+    from the fault on (deg)."""
+    sp = fs.sensor_params
+    onset = next((float(v) for v in (getattr(sp, "cam_desync_at_s", math.nan), sp.cam_timestamp_fault_at_s)
+                  if math.isfinite(v)), None)
+    t = log.t
+    t_det = float(ctf["t_s"])
+    i_det = min(int(np.searchsorted(t, t_det)), len(t) - 1)
+    td = ctf.get("touchdown_s")
+    i_td = min(int(np.searchsorted(t, td)), len(t) - 1) if td is not None else None
+    out = {"fault_at_s": onset, "detection_after_fault_s": None if onset is None else t_det - onset,
+           "landing_distance_m": None, "touchdown_after_detection_s": None}
+    if i_td is not None:
+        out["landing_distance_m"] = float(np.hypot(*(log.state[i_td, 0:2] - log.state[i_det, 0:2])))
+        out["touchdown_after_detection_s"] = float(td - t_det)
+    if onset is not None and math.isfinite(getattr(sp, "cam_desync_at_s", math.nan)):
+        out["stamp_offset_at_detection_s"] = sp.cam_desync_rate * (t_det - onset)
+    # tilt from the fault to the first ground contact after it (CoM within AIRBORNE_M of its resting height),
+    # and from that contact on (the touchdown on the legs, until the navigator's detector disarms, and after)
+    after = t >= (onset if onset is not None else t_det)
+    down = np.nonzero(after & (log.state[:, 2] >= fs.rest - AIRBORNE_M))[0]
+    t_contact = float(t[down[0]]) if down.size else math.inf
+    out["ground_contact_s"] = t_contact if down.size else None
+    tilt = np.degrees(tilt_angle(log.state[:, 3:7]))
+    for key, w in (("max_tilt_after_fault_deg", after & (t < t_contact)), ("touchdown_max_tilt_deg", t >= t_contact)):
+        out[key] = float(tilt[w].max()) if w.any() else None
+    return out
 
 
 def innovation_rejects(estimator) -> dict:
@@ -239,11 +226,12 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
                                                tlog_dir)
     else:
         sensors = SensorSuite(fs.sensor_params, seed, v) if feedback == "ekf" else None
-        core = build_core(model, ctrl, TrajectoryGuidance(sc.trajectory, sc.land_at), feedback, ekf_params)
+        core = build_core(model, ctrl, None, feedback, ekf_params)
+        # the plan, under the navigator's camera-time failsafe on the filter: what the autopilot process flies
+        core.guidance = planned_guidance(core, sc.trajectory, sc.land_at)
         estimator = core.estimator
         nav_rec = None
         if estimator is not None:
-            core.guidance = TimeFaultLanding(core.guidance, estimator, rest)
             from autopilot.estimation.record import FilterRecord
 
             nav_rec = FilterRecord()          # every input, fusion and the state at 20 Hz (reads only)
@@ -261,10 +249,12 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
             if log_path:
                 extra["nav_record"] = str(nav_rec.save(nav_record_path(log_path), {
                     "truth_t": log.t, "truth_state": log.state[:, 0:13]}))
-            tc = estimator.status.time_checks
-            if tc.fault:       # (only then: the lockstep shell's JSON is the same key for key otherwise)
-                extra["camera_time_fault"] = {"reason": tc.fault_reason, "t_s": tc.fault_t_us * 1e-6,
-                                              "landing_from_s": core.guidance.fault_t}
+            ctf = core.guidance.report()
+            if ctf is not None:     # (only then: the lockstep shell's JSON is the same key for key otherwise)
+                extra["camera_time_fault"] = ctf
+    if extra.get("camera_time_fault") is not None:      # both shells: the autopilot's account, then the truth
+        extra["camera_time_fault"] = {**extra["camera_time_fault"],
+                                      **fault_figures(log, fs, extra["camera_time_fault"])}
     # landed: flew, then came to rest on the ground (a vehicle that never took off did not land)
     left_ground = bool(log.state[:, 2].min() < rest - 0.1)
     landed = {"latched": sc.land_at is not None and core_landed and left_ground}

@@ -41,6 +41,19 @@ spans two frame periods), and every later frame is stamped with the capture time
 with the gyro integrated over that (wrong) stamped interval: image and stamp/gyro disagree by one frame from
 then on, as on Ingenuity's sixth flight.  ``integration_us`` is always the difference of consecutive stamps,
 as the pipeline computes it.
+
+Flight-53 fault (``cam_desync_at_s``, NaN = off): images and IMU fall out of sync.  From that time the pipeline
+stamps frames on a clock of its own that has lost its synchronisation to the IMU clock and runs slow by
+``cam_desync_rate`` (s/s; e.g. a frame counter at a nominal period 1 % off the true one): a frame captured at
+t is stamped t - rate (t - t_desync), a stamp offset that grows steadily (10 ms/s at 0.01), and the
+pipeline's gyro integrals are taken over the stamped interval on the IMU's clock (the body poses of the
+nearest control ticks): the images move against the IMU data they are paired with more every frame.  A
+growing offset rather than a step: a step of k frames is a one-off jump the sequence check sees at once,
+while a drift passes the sequence test (each step within ``tchk_period_tol`` of a whole frame) and the
+latency test (its reference follows a slow drift: at 1 % it lags ~6.5 ms behind, inside 0.4 frames), and is
+caught only by the image/IMU consistency test once the offset is of the order of a frame (``flight53``: 48 ms,
+4.8 s after the start) -- what "images and IMU data out of sync" means.  No frame is lost; the draws are the
+same as without the fault.
 """
 
 from __future__ import annotations
@@ -151,6 +164,13 @@ class Camera:
         self._flow_px = math.sqrt(2.0) * p.cam_pixel_noise * p.cam_ifov
         self.faulted = False
         self.frames_lost = 0
+        ds = p.cam_desync_at_s             # Flight-53 desync: poses per tick from just before it (stamp lookup)
+        self._desync_at_us = None if math.isnan(ds) else int(round(ds * 1e6))
+        self._desync_rate = p.cam_desync_rate
+        self._tick_us = 1e6 / control_rate_hz
+        self._hist: deque[np.ndarray] = deque(maxlen=4096)
+        self._hist_n = 0                   # poses appended (the first at tick _hist_k0)
+        self._hist_k0 = 0
         self._queue: deque[tuple[int, FlowSample]] = deque()
         self._ref: _Frame | None = None      # the frame the next one is tracked against
         self._cap1: _Frame | None = None     # the last captured frame (lost or not)
@@ -167,6 +187,11 @@ class Camera:
         return self._flow_px / math.sqrt(features)
 
     def update(self, k: int, t_us: int, x: np.ndarray) -> list[FlowSample]:
+        if self._desync_at_us is not None and t_us >= self._desync_at_us - 4 * self.period * self._tick_us:
+            if not self._hist_n:
+                self._hist_k0 = k
+            self._hist.append(x[0:7].copy())
+            self._hist_n += 1
         if k % self.period == 0:
             self._capture(k, t_us, x)
         q = self._queue
@@ -187,6 +212,14 @@ class Camera:
                     p.cam_low_texture_radius_m:
                 return p.cam_low_texture_features
         return p.cam_features
+
+    def _pose_at(self, k0: int, t_us: int) -> np.ndarray:
+        """Desync: the body pose at the control tick nearest ``t_us`` (capture tick ``k0`` at the stamp
+        t_k0), from the per-tick history (clamped to what it holds)."""
+        h = self._hist
+        dk = int(round((t_us - self._cap_t_us) / self._tick_us))
+        i = (k0 + dk) - (self._hist_k0 + self._hist_n - len(h))
+        return h[min(max(i, 0), len(h) - 1)]
 
     def _frame(self, t_us: int, x: np.ndarray) -> _Frame:
         g = self._geo
@@ -214,13 +247,20 @@ class Camera:
             stamp = prev1.t_us  # the previous frame's capture time ...
             g_from = prev2 if prev2 is not None else prev1
             g_to = prev1        # ... and the gyro over that (stamped) interval
+            p_from, p_to = g_from.pose, g_to.pose
+        elif self._desync_at_us is not None and t_us >= self._desync_at_us:
+            # Flight 53: stamped on the drifting clock, gyro over the stamped interval (IMU time)
+            stamp = t_us - int(round(self._desync_rate * (t_us - self._desync_at_us)))
+            self._cap_t_us = t_us
+            p_from, p_to = self._pose_at(k, self._last_stamp), self._pose_at(k, stamp)
         else:
-            stamp, g_from, g_to = t_us, ref, frame
+            stamp = t_us
+            p_from, p_to = ref.pose, frame.pose
         integ = stamp - self._last_stamp
         self._last_stamp = stamp
         i = self._z.take(N_DRAWS)
         z = self._z.buf
-        relative_rotvec(g_from.pose, g_to.pose, self._rot)
+        relative_rotvec(p_from, p_to, self._rot)
         out = self._out
         ok = ref.ok and frame.ok
         n = min(ref.features, frame.features)

@@ -99,6 +99,12 @@ class SensorParams:
         math.nan, "s", 0.0, 1e6,
         "data (flight 6 anomaly): from this time one frame is lost and every later frame carries the previous "
         "frame's stamp (NaN = off)", True)
+    cam_desync_at_s: float = param(
+        math.nan, "s", 0.0, 1e6,
+        "data (flight 53 anomaly: images and IMU out of sync): from this time the camera stamps drift against "
+        "the IMU clock at cam_desync_rate (NaN = off)", True)
+    cam_desync_rate: float = param(0.01, "s/s", 1e-4, 0.2,
+                                   "scenario: drift of the desynced camera clock (0.01: 10 ms of stamp offset per s)")
     cam_pos_x: float = param(0.03, "m", -1.0, 1.0, "estimate: nadir camera on the fuselage bottom")
     cam_pos_y: float = param(0.0, "m", -1.0, 1.0, "estimate: nadir camera on the fuselage bottom")
     cam_pos_z: float = param(0.08, "m", -1.0, 1.0, "estimate: fuselage bottom 8 cm below the CoM")
