@@ -271,25 +271,35 @@ def _popen(args, log: Path, **kw) -> subprocess.Popen:
         f.close()
 
 
-def _stop(p: subprocess.Popen, steps=((signal.SIGINT, 20.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))) -> None:
-    """Stop a child we started, by its pid, then anything left of the process group (session) it leads."""
+def _stop(procs, steps=((signal.SIGINT, 30.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))) -> None:
+    """Stop children we started, by their pids, all at once (each signal to every live one, then a bounded wait),
+    then anything left of the process groups (sessions) they lead."""
+    procs = [p for p in procs if p is not None]
     for sig, wait in steps:
-        if p.poll() is not None:
+        live = [p for p in procs if p.poll() is None]
+        if not live:
             break
+        for p in live:
+            try:
+                p.send_signal(sig)
+            except OSError:
+                pass
+        end = time.monotonic() + wait
+        for p in live:
+            try:
+                p.wait(max(0.05, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    for p in procs:
         try:
-            p.send_signal(sig)
-            p.wait(wait)
-        except (OSError, subprocess.TimeoutExpired):
-            continue
-    try:
-        os.killpg(p.pid, 0)
-    except OSError:
-        return                    # the group is empty
-    time.sleep(1.0)
-    try:
-        os.killpg(p.pid, signal.SIGKILL)
-    except OSError:
-        pass
+            os.killpg(p.pid, 0)
+        except OSError:
+            continue                  # the group is empty
+        time.sleep(1.0)
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except OSError:
+            pass
 
 
 def _pct(xs, q: float):
@@ -395,14 +405,12 @@ def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int
             try:
                 v["proc"].wait(max(1.0, timeout_s + 60.0 - (time.monotonic() - t_fly)))
             except subprocess.TimeoutExpired:
-                _stop(v["proc"])
+                _stop([v["proc"]])
         out["fly_wall_s"] = time.monotonic() - t_fly
         out["load_during"] = os.getloadavg()[0]
     finally:
-        for p in procs:
-            _stop(p)
-        for p in sitls:
-            _stop(p)
+        _stop(procs)
+        _stop(sitls)
         left = 0
         for p in busy_procs:
             p.kill()
