@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..mathk import cross3, dcm_col2, dcm_to_quat, quat_mul, quat_to_euler
+
 # ---- PID gains row (G) and state row (S)
 G_KP, G_KI, G_KD, G_TAU, G_OMIN, G_OMAX, G_IMIN, G_IMAX, G_KAW, G_DOM, G_COND = range(11)
 NG = 11
@@ -221,9 +223,7 @@ def nonlinear_step(pos, vel, q, w, sp_pos, sp_vel, sp_acc, yaw_d, dt, C, A, G, S
     if f2 > -0.1 * mass * grav:
         f2 = -0.1 * mass * grav
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    r02 = 2 * (qx * qz + qw * qy)
-    r12 = 2 * (qy * qz - qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
+    r02, r12, r22 = dcm_col2(qw, qx, qy, qz)
     thrust = -f0 * r02 + -f1 * r12 + -f2 * r22
     info[NLI_THRUST] = thrust
     # desired attitude: body z along -f_c, body x toward the heading
@@ -233,48 +233,19 @@ def nonlinear_step(pos, vel, q, w, sp_pos, sp_vel, sp_acc, yaw_d, dt, C, A, G, S
     b32 = -f2 / nf
     c1 = math.cos(yaw_d)
     s1 = math.sin(yaw_d)
-    b20 = b31 * 0.0 - b32 * s1
-    b21 = b32 * c1 - b30 * 0.0
-    b22 = b30 * s1 - b31 * c1
+    b20, b21, b22 = cross3(b30, b31, b32, c1, s1, 0.0)
     n2 = math.sqrt(b20 * b20 + b21 * b21 + b22 * b22)
     if n2 < 1e-6:
-        b20 = b31 * 0.0 - b32 * 1.0
-        b21 = b32 * 0.0 - b30 * 0.0
-        b22 = b30 * 1.0 - b31 * 0.0
+        b20, b21, b22 = cross3(b30, b31, b32, 0.0, 1.0, 0.0)
         n2 = math.sqrt(b20 * b20 + b21 * b21 + b22 * b22)
     b20 /= n2
     b21 /= n2
     b22 /= n2
-    b10 = b21 * b32 - b22 * b31
-    b11 = b22 * b30 - b20 * b32
-    b12 = b20 * b31 - b21 * b30
+    b10, b11, b12 = cross3(b20, b21, b22, b30, b31, b32)
     # R_p = [b1 b2 b3] (columns: R[r, c] = b_(c+1)[r]) -> quaternion (Shepperd), w >= 0
-    tr = b10 + b21 + b32
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        pw, px, py, pz = 0.25 * s, (b22 - b31) / s, (b30 - b12) / s, (b11 - b20) / s
-    elif b10 > b21 and b10 > b32:
-        s = 2.0 * math.sqrt(1.0 + b10 - b21 - b32)
-        pw, px, py, pz = (b22 - b31) / s, 0.25 * s, (b20 + b11) / s, (b30 + b12) / s
-    elif b21 > b32:
-        s = 2.0 * math.sqrt(1.0 + b21 - b10 - b32)
-        pw, px, py, pz = (b30 - b12) / s, (b20 + b11) / s, 0.25 * s, (b31 + b22) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + b32 - b10 - b21)
-        pw, px, py, pz = (b11 - b20) / s, (b30 + b12) / s, (b31 + b22) / s, 0.25 * s
-    nq = math.sqrt(pw * pw + px * px + py * py + pz * pz)
-    pw /= nq
-    px /= nq
-    py /= nq
-    pz /= nq
-    if pw < 0:
-        pw, px, py, pz = -pw, -px, -py, -pz
+    pw, px, py, pz = dcm_to_quat(b10, b20, b30, b11, b21, b31, b12, b22, b32)
     # attitude error q^-1 (x) q_p (body axes) -> rate reference
-    aw, ax, ay, az = qw, -qx, -qy, -qz
-    ew = aw * pw - ax * px - ay * py - az * pz
-    ex = aw * px + ax * pw + ay * pz - az * py
-    ey = aw * py - ax * pz + ay * pw + az * px
-    ez = aw * pz + ax * py - ay * px + az * pw
+    ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, pw, px, py, pz)
     sgn2 = 2.0 * (1.0 if ew >= 0 else -1.0)
     wd0 = sgn2 * ex * C[NL_KATT_RP]
     wd1 = sgn2 * ey * C[NL_KATT_RP]
@@ -302,9 +273,10 @@ def nonlinear_step(pos, vel, q, w, sp_pos, sp_vel, sp_acc, yaw_d, dt, C, A, G, S
     jw0 = C[NL_JX] * w0
     jw1 = C[NL_JY] * w1
     jw2 = C[NL_JZ] * w2
-    t0 = C[NL_JX] * al0 + (w1 * jw2 - w2 * jw1)
-    t1 = C[NL_JY] * al1 + (w2 * jw0 - w0 * jw2)
-    t2 = C[NL_JZ] * al2 + (w0 * jw1 - w1 * jw0)
+    gx, gy, gz = cross3(w0, w1, w2, jw0, jw1, jw2)      # w x J w
+    t0 = C[NL_JX] * al0 + gx
+    t1 = C[NL_JY] * al1 + gy
+    t2 = C[NL_JZ] * al2 + gz
     allocate(A, thrust - C[NL_THOVER], t0, t1, t2, u, sat, info[NLI_DEMAND:NLI_DEMAND + 4],
              info[NLI_ACHIEVED:NLI_ACHIEVED + 4])
     if sat[1]:
@@ -332,10 +304,7 @@ def baseline_step(pos, vel, q, w, sp_pos, sp_vel, sp_acc, yaw_sp, dt, C, A, G, S
     if not (dt > 0.0 and math.isfinite(dt) and math.isfinite(yaw_sp) and _finite(pos) and _finite(vel)
             and _finite(q) and _finite(w) and _finite(sp_pos) and _finite(sp_vel) and _finite(sp_acc)):
         return 1
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
-    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    roll, pitch, yaw = quat_to_euler(q[0], q[1], q[2], q[3])
     hn = S[BL_N, S_I]
     he = S[BL_E, S_I]
     hh = S[BL_H, S_I]

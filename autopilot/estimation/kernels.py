@@ -1,6 +1,7 @@
-"""Compiled (numba) arithmetic of the navigation filter: quaternion algebra, IMU accumulation, the 500 Hz
-output predictor, the 100 Hz nominal-state prediction with its error-state transition matrix, and the
-multiplicative error injection with covariance reset.
+"""Compiled (numba) arithmetic of the navigation filter: IMU accumulation, the 500 Hz output predictor, the
+100 Hz nominal-state prediction with its error-state transition matrix, the update and the multiplicative
+error injection with covariance reset.  The quaternion, rotation and small matrix-product helpers are
+``autopilot.mathk``'s (one copy for every kernel; ``quat_mul``, ``quat_exp``, ``quat_log`` are re-exported).
 
 Array layouts (all float64):
 
@@ -28,6 +29,21 @@ import math
 import numpy as np
 from numba import njit
 
+from ..mathk import (  # noqa: F401  (quat_exp, quat_log, quat_mul: re-exported)
+    cross3,
+    matmul,
+    matmul_bt_sparse_b,
+    matmul_sparse_a,
+    matvec_add,
+    quat_exp,
+    quat_log,
+    quat_mul,
+    quat_normalize,
+    quat_rotvec_step,
+    quat_to_dcm,
+    rotate,
+)
+
 NX = 16
 NE = 15
 NRAW = 512          # 1.02 s of IMU at 500 Hz: covers the fusion horizon and a camera frame either side
@@ -45,67 +61,6 @@ IMU_DROPPED = 4
 
 
 @njit(cache=True)
-def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@njit(cache=True)
-def quat_exp(rx, ry, rz):
-    """Unit quaternion of the rotation vector (rx, ry, rz) (rad)."""
-    a = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if a < 1e-9:
-        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    s = math.sin(0.5 * a) / a
-    return math.cos(0.5 * a), rx * s, ry * s, rz * s
-
-
-@njit(cache=True)
-def quat_log(w, x, y, z):
-    """Rotation vector (rad) of a unit quaternion (shortest rotation)."""
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    a = 2.0 * math.atan2(n, w)
-    return a * x / n, a * y / n, a * z / n
-
-
-@njit(cache=True)
-def dcm(q, R):
-    """Body->NED rotation matrix of q (w, x, y, z) into R (3x3)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[0, 1] = 2.0 * (x * y - w * z)
-    R[0, 2] = 2.0 * (x * z + w * y)
-    R[1, 0] = 2.0 * (x * y + w * z)
-    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[1, 2] = 2.0 * (y * z - w * x)
-    R[2, 0] = 2.0 * (x * z - w * y)
-    R[2, 1] = 2.0 * (y * z + w * x)
-    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
-
-
-@njit(cache=True)
-def _normalize4(q):
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    for i in range(4):
-        q[i] /= n
-
-
-@njit(cache=True)
-def _rotmul(q, v0, v1, v2):
-    """R(q) @ v without forming R."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ((1.0 - 2.0 * (y * y + z * z)) * v0 + 2.0 * (x * y - w * z) * v1 + 2.0 * (x * z + w * y) * v2,
-            2.0 * (x * y + w * z) * v0 + (1.0 - 2.0 * (x * x + z * z)) * v1 + 2.0 * (y * z - w * x) * v2,
-            2.0 * (x * z - w * y) * v0 + 2.0 * (y * z + w * x) * v1 + (1.0 - 2.0 * (x * x + y * y)) * v2)
-
-
-@njit(cache=True)
 def _strapdown(s, q_off, g, gx, gy, gz, ax, ay, az, dt):
     """One IMU sample of strapdown integration on s[0:3] p, s[3:6] v, s[q_off:q_off+4] q (bias-corrected
     rates/specific force given).  Velocity uses the first-order rotation-compensated delta velocity."""
@@ -115,7 +70,7 @@ def _strapdown(s, q_off, g, gx, gy, gz, ax, ay, az, dt):
     dvy = fy + 0.5 * (rz * fx - rx * fz)
     dvz = fz + 0.5 * (rx * fy - ry * fx)
     q = s[q_off:q_off + 4]
-    nx, ny, nz = _rotmul(q, dvx, dvy, dvz)
+    nx, ny, nz = rotate(q, dvx, dvy, dvz)
     v0, v1, v2 = s[3], s[4], s[5]
     s[3] = v0 + nx
     s[4] = v1 + ny
@@ -123,10 +78,7 @@ def _strapdown(s, q_off, g, gx, gy, gz, ax, ay, az, dt):
     s[0] += 0.5 * (v0 + s[3]) * dt
     s[1] += 0.5 * (v1 + s[4]) * dt
     s[2] += 0.5 * (v2 + s[5]) * dt
-    e0, e1, e2, e3 = quat_exp(rx, ry, rz)
-    w, x, y, z = quat_mul(q[0], q[1], q[2], q[3], e0, e1, e2, e3)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    q[0], q[1], q[2], q[3] = w / n, x / n, y / n, z / n
+    quat_rotvec_step(q, rx, ry, rz)
 
 
 @njit(cache=True)
@@ -135,9 +87,9 @@ def _finish_output(out, kc, wx, wy, wz):
     out[10], out[11], out[12] = wx, wy, wz
     q = out[6:10]
     rx, ry, rz = kc[3], kc[4], kc[5]
-    ox, oy, oz = _rotmul(q, rx, ry, rz)
-    cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx     # omega x r_imu (body)
-    vx, vy, vz = _rotmul(q, cx, cy, cz)
+    ox, oy, oz = rotate(q, rx, ry, rz)
+    cx, cy, cz = cross3(wx, wy, wz, rx, ry, rz)     # omega x r_imu (body)
+    vx, vy, vz = rotate(q, cx, cy, cz)
     out[13], out[14], out[15] = out[0] - ox, out[1] - oy, out[2] - oz
     out[16], out[17], out[18] = out[3] - vx, out[4] - vy, out[5] - vz
 
@@ -177,14 +129,11 @@ def imu_step(raw, rmeta, acc, dbuf, dmeta, out, xn, kc, t_us, gx, gy, gz, ax, ay
     dvy = fy + 0.5 * (rz * fx - rx * fz)
     dvz = fz + 0.5 * (rx * fy - ry * fx)
     dq = acc[2:6]
-    nx, ny, nz = _rotmul(dq, dvx, dvy, dvz)
+    nx, ny, nz = rotate(dq, dvx, dvy, dvz)
     acc[6] += nx
     acc[7] += ny
     acc[8] += nz
-    e0, e1, e2, e3 = quat_exp(rx, ry, rz)
-    w, x, y, z = quat_mul(dq[0], dq[1], dq[2], dq[3], e0, e1, e2, e3)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    dq[0], dq[1], dq[2], dq[3] = w / n, x / n, y / n, z / n
+    quat_rotvec_step(dq, rx, ry, rz)
     acc[0] += dt
     acc[1] += 1.0
     if acc[0] >= kc[2] - 0.5 * dt_nom:
@@ -291,8 +240,8 @@ def predict(xn, d, kc, noise, F, Q):
     rx, ry, rz = d[2] - bgx * dt, d[3] - bgy * dt, d[4] - bgz * dt
     q = xn[6:10]
     R = np.empty((3, 3))
-    dcm(q, R)
-    nx, ny, nz = _rotmul(q, ax_, ay_, az_)
+    quat_to_dcm(q, R)
+    nx, ny, nz = rotate(q, ax_, ay_, az_)
     v0, v1, v2 = xn[3], xn[4], xn[5]
     xn[3] = v0 + nx
     xn[4] = v1 + ny
@@ -302,8 +251,7 @@ def predict(xn, d, kc, noise, F, Q):
     xn[2] += 0.5 * (v2 + xn[5]) * dt
     e0, e1, e2, e3 = quat_exp(rx, ry, rz)
     w, x, y, z = quat_mul(q[0], q[1], q[2], q[3], e0, e1, e2, e3)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    q[0], q[1], q[2], q[3] = w / n, x / n, y / n, z / n
+    q[0], q[1], q[2], q[3] = quat_normalize(w, x, y, z)
     # --- error-state transition (first order in dt)
     F[:, :] = 0.0
     for i in range(NE):
@@ -316,7 +264,7 @@ def predict(xn, d, kc, noise, F, Q):
     dR = np.empty((3, 3))
     e = np.empty(4)
     e[0], e[1], e[2], e[3] = e0, e1, e2, e3
-    dcm(e, dR)
+    quat_to_dcm(e, dR)
     for i in range(3):
         F[EP + i, EV + i] = dt
         F[ETH + i, EBG + i] = -dt
@@ -341,14 +289,7 @@ def predict(xn, d, kc, noise, F, Q):
 def propagate_covariance(P, F, Q, T):
     """P <- F P F^T + Q in place (T: 15x15 scratch).  Dense; 15^3 multiply-adds twice, ~1 us."""
     n = P.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                f = F[i, k]
-                if f != 0.0:
-                    acc += f * P[k, j]
-            T[i, j] = acc
+    matmul_sparse_a(F, P, T)
     for i in range(n):
         for j in range(i, n):
             acc = Q[i, j]
@@ -390,14 +331,7 @@ def innovation_nis(P, H, R, y):
     positive definite).  For the flight record; reads only."""
     m, n = H.shape
     PH = np.zeros((n, m))
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for j in range(n):
-                h = H[a, j]
-                if h != 0.0:
-                    acc += P[i, j] * h
-            PH[i, a] = acc
+    matmul_bt_sparse_b(P, H, PH)
     L = np.zeros((m, m))
     for a in range(m):
         for b in range(a + 1):
@@ -433,10 +367,7 @@ def boxplus(xn, dx):
         xn[XV + i] += dx[EV + i]
         xn[XBG + i] += dx[EBG + i]
         xn[XBA + i] += dx[EBA + i]
-    e0, e1, e2, e3 = quat_exp(dx[ETH], dx[ETH + 1], dx[ETH + 2])
-    w, x, y, z = quat_mul(xn[6], xn[7], xn[8], xn[9], e0, e1, e2, e3)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    xn[6], xn[7], xn[8], xn[9] = w / n, x / n, y / n, z / n
+    quat_rotvec_step(xn[6:10], dx[ETH], dx[ETH + 1], dx[ETH + 2])
 
 
 @njit(cache=True)
@@ -482,62 +413,28 @@ def joseph_update(x, P, H, R, y):
     filterpy's to rounding (tests/test_estimation_filter.py::test_joseph_update_equals_filterpy)."""
     m, n = H.shape
     PHT = np.empty((n, m))
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for k in range(n):
-                h = H[a, k]
-                if h != 0.0:
-                    acc += P[i, k] * h
-            PHT[i, a] = acc
+    matmul_bt_sparse_b(P, H, PHT)
     S = np.empty((m, m))
+    matmul_sparse_a(H, PHT, S)
     for a in range(m):
         for b in range(m):
-            acc = 0.0
-            for k in range(n):
-                h = H[a, k]
-                if h != 0.0:
-                    acc += h * PHT[k, b]
-            S[a, b] = acc + R[a, b]
+            S[a, b] = S[a, b] + R[a, b]
     SI = np.linalg.inv(S)
     Kg = np.empty((n, m))
-    for i in range(n):
-        for b in range(m):
-            acc = 0.0
-            for a in range(m):
-                acc += PHT[i, a] * SI[a, b]
-            Kg[i, b] = acc
-    for i in range(n):
-        acc = 0.0
-        for a in range(m):
-            acc += Kg[i, a] * y[a]
-        x[i] = x[i] + acc
+    matmul(PHT, SI, Kg)
+    matvec_add(Kg, y, x)
     # I - K H
     IKH = np.empty((n, n))
+    matmul(Kg, H, IKH)
     for i in range(n):
         for j in range(n):
-            acc = 0.0
-            for a in range(m):
-                acc += Kg[i, a] * H[a, j]
-            IKH[i, j] = (1.0 if i == j else 0.0) - acc
+            IKH[i, j] = (1.0 if i == j else 0.0) - IKH[i, j]
     # A = (I - K H) P
     A = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                f = IKH[i, k]
-                if f != 0.0:
-                    acc += f * P[k, j]
-            A[i, j] = acc
+    matmul_sparse_a(IKH, P, A)
     # K R
     KR = np.empty((n, m))
-    for i in range(n):
-        for b in range(m):
-            acc = 0.0
-            for a in range(m):
-                acc += Kg[i, a] * R[a, b]
-            KR[i, b] = acc
+    matmul(Kg, R, KR)
     # P <- A (I - K H)^T + (K R) K^T
     for i in range(n):
         for j in range(n):

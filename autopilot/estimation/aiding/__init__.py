@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ...mathk import quat_to_dcm
+
 
 class Measurement(NamedTuple):
     innovation: np.ndarray      # (m,) z - h(x)
@@ -23,12 +25,9 @@ class Measurement(NamedTuple):
 
 def rotation(xn: np.ndarray) -> np.ndarray:
     """Body FRD -> NED rotation matrix of the nominal quaternion xn[6:10] (w, x, y, z)."""
-    w, x, y, z = xn[6], xn[7], xn[8], xn[9]
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
+    R = np.empty((3, 3))
+    quat_to_dcm(xn[6:10], R)
+    return R
 
 
 def skew(v: np.ndarray) -> np.ndarray:

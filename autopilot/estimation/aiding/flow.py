@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ...mathk import quat_to_dcm
 from . import Measurement, rotation
 
 NE = 15
@@ -61,17 +62,8 @@ def predict(xn: np.ndarray, geo: FlowGeometry, cfg: FlowConfig) -> np.ndarray:
 
 @njit(cache=True)
 def _kernel(xn, flow_x, flow_y, quality, theta_raw, omega_raw, T, off, noise, qual_ref, ground_z, y, H, R):
-    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
     Rm = np.empty((3, 3))
-    Rm[0, 0] = 1.0 - 2.0 * (yq * yq + z * z)
-    Rm[0, 1] = 2.0 * (x * yq - w * z)
-    Rm[0, 2] = 2.0 * (x * z + w * yq)
-    Rm[1, 0] = 2.0 * (x * yq + w * z)
-    Rm[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    Rm[1, 2] = 2.0 * (yq * z - w * x)
-    Rm[2, 0] = 2.0 * (x * z - w * yq)
-    Rm[2, 1] = 2.0 * (yq * z + w * x)
-    Rm[2, 2] = 1.0 - 2.0 * (x * x + yq * yq)
+    quat_to_dcm(xn[6:10], Rm)
     r31, r32, r33 = Rm[2, 0], Rm[2, 1], Rm[2, 2]
     if r33 <= 0.1:
         return False

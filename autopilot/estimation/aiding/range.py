@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ...mathk import dcm_row2
 from . import Measurement, rotation
 
 NE = 15
@@ -40,10 +41,7 @@ def predict(xn: np.ndarray, cfg: RangeConfig) -> float:
 
 @njit(cache=True)
 def _kernel(xn, distance_m, off, noise, cos_max_tilt, ground_z, y, H, R):
-    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
-    r31 = 2.0 * (x * z - w * yq)
-    r32 = 2.0 * (yq * z + w * x)
-    r33 = 1.0 - 2.0 * (x * x + yq * yq)
+    r31, r32, r33 = dcm_row2(xn[6], xn[7], xn[8], xn[9])
     if r33 < cos_max_tilt or r33 <= 1e-6:
         return False
     num = ground_z - xn[2] - (r31 * off[0] + r32 * off[1] + r33 * off[2])

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ...mathk import dcm_row2
 from . import Measurement, rotation
 
 NE = 15
@@ -29,10 +30,7 @@ def predict(xn: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _kernel(xn, roll, pitch, noise, y, H, R):
-    w, x, yq, z = xn[6], xn[7], xn[8], xn[9]
-    r31 = 2.0 * (x * z - w * yq)
-    r32 = 2.0 * (yq * z + w * x)
-    r33 = 1.0 - 2.0 * (x * x + yq * yq)
+    r31, r32, r33 = dcm_row2(xn[6], xn[7], xn[8], xn[9])
     if 1.0 - abs(r31) < 1e-6:
         return False                                 # pitch +-90 deg: roll undefined
     H[:, :] = 0.0
