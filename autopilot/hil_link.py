@@ -215,14 +215,14 @@ class HilLink:
                 if tick is not None:
                     if self._timeout != self.link_timeout_s:
                         self._timeout = self.link_timeout_s
-                        self.sock.settimeout(self._timeout)
+                        M.kernel_timeouts(self.sock, self._timeout)      # no poll() per call from here on
                     return tick
             if self.peer_ended:
                 self._cpu_last = time.process_time()
                 raise LinkLost("the simulator ended the run")
             try:
                 n = self.sock.recv_into(self._rbuf)
-            except TimeoutError:
+            except (TimeoutError, BlockingIOError):    # BlockingIOError: the kernel's SO_RCVTIMEO
                 raise self._lost(f"simulator silent for {self._timeout:g} s (link lost)") from None
             except ConnectionResetError:
                 raise self._lost("simulator closed the link without ending the run (connection reset)") from None

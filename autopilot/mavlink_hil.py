@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import struct
 from typing import NamedTuple
 
@@ -139,6 +140,24 @@ MAV_CMD_INJECT_FAILURE = _mav.MAV_CMD_INJECT_FAILURE                # 420: forwa
 MAV_RESULT_ACCEPTED = _mav.MAV_RESULT_ACCEPTED
 MAV_RESULT_DENIED = _mav.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = _mav.MAV_RESULT_UNSUPPORTED
+
+
+_TIMEVAL = struct.Struct("@ll")          # struct timeval (tv_sec, tv_usec)
+
+
+def kernel_timeouts(sock, seconds: float) -> None:
+    """Make the link socket blocking, with its receive and send timeouts kept by the kernel (SO_RCVTIMEO,
+    SO_SNDTIMEO) instead of Python's socket timeout, which runs a poll() before every recv and send: two system
+    calls less per tick on each side of the link.  A call that times out then raises BlockingIOError (EAGAIN),
+    which both ends count as the peer's silence like TimeoutError.  Where the options are missing: Python's
+    timeout."""
+    try:
+        tv = _TIMEVAL.pack(int(seconds), int(round((seconds - int(seconds)) * 1e6)))
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, tv)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, tv)
+        sock.settimeout(None)
+    except (OSError, AttributeError, struct.error):
+        sock.settimeout(seconds)
 
 
 def pymavlink_instance(sysid: int, compid: int):
@@ -492,4 +511,5 @@ def _payload_of(adder, *args) -> bytes:
 
 
 __all__ = [n for n in dir() if n.isupper() or n.startswith(("add_", "decode_"))] + [
-    "Frame", "MsgDef", "Parser", "Writer", "distance_orientation", "pymavlink_instance", "range_exact"]
+    "Frame", "MsgDef", "Parser", "Writer", "distance_orientation", "kernel_timeouts", "pymavlink_instance",
+    "range_exact"]

@@ -379,7 +379,7 @@ class SimLink:
     def _read(self, t_us: int, silent: str | None = None) -> None:
         try:
             n = self.sock.recv_into(self._rbuf)
-        except TimeoutError:
+        except (TimeoutError, BlockingIOError):        # BlockingIOError: the kernel's SO_RCVTIMEO
             raise PeerLost(silent or f"autopilot silent for {self._timeout:g} s at t = {t_us * 1e-6:.3f} s "
                            "(link lost)") from None
         except ConnectionResetError:
@@ -425,7 +425,7 @@ class SimLink:
                 self.counts["commands"] += 1
                 if self._timeout != self.link_timeout_s:
                     self._timeout = self.link_timeout_s
-                    self.sock.settimeout(self._timeout)
+                    M.kernel_timeouts(self.sock, self._timeout)          # no poll() per call from here on
                 if self.px4:
                     self._last_reply = time.monotonic()
                 sp = sp[1] if sp is not None and sp[0] == tc // 1000 else None
