@@ -624,7 +624,7 @@ class NavFilter:
         ratio, sf = self._gate(m, p.flow_gate)
         rec = self._rec
         if self._tc.enabled:
-            if not self._tc.on_fusion(self._consistency(s, m, sf, th, t0, t1), s.t_us):
+            if not self._tc.on_fusion(self._consistency(s, m, sf, th, t0, t1), self._t_now):   # (latch time: now)
                 if rec is not None:
                     rec.fusion(t_mid, 1, -1, ratio, K.innovation_nis(self._ekf.P, m.H, m.R, m.innovation),
                                m.innovation, sf)

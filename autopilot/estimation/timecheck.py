@@ -44,7 +44,7 @@ class TimeCheckStatus(NamedTuple):
     enabled: bool
     fault: bool                  # latched: camera samples rejected
     fault_reason: str            # "" | "sequence" | "latency" | "imu_mismatch"
-    fault_t_us: int              # arrival time of the latching sample (-1 if none)
+    fault_t_us: int              # when it latched: the newest IMU time as the latching sample was judged (-1 none)
     failures: int                # samples rejected by any time check
     dup: int
     out_of_order: int
@@ -148,7 +148,8 @@ class CameraTimeCheck:
 
     def on_fusion(self, resid: np.ndarray, t_us: int) -> bool:
         """IMU-consistency test.  ``resid`` (3, m): normalised residual vectors for the interval shifted by
-        -1, 0, +1 frame (rows).  True if the sample may be fused."""
+        -1, 0, +1 frame (rows); ``t_us`` the filter's current time (its newest IMU sample: the fusion runs
+        ``delay_horizon`` behind it), recorded as the latch time.  True if the sample may be fused."""
         if not self.enabled:
             return True
         if self.fault:

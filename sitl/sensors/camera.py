@@ -51,8 +51,8 @@ nearest control ticks): the images move against the IMU data they are paired wit
 growing offset rather than a step: a step of k frames is a one-off jump the sequence check sees at once,
 while a drift passes the sequence test (each step within ``tchk_period_tol`` of a whole frame) and the
 latency test (its reference follows a slow drift: at 1 % it lags ~6.5 ms behind, inside 0.4 frames), and is
-caught only by the image/IMU consistency test once the offset is of the order of a frame (``flight53``: 48 ms,
-4.8 s after the start) -- what "images and IMU data out of sync" means.  No frame is lost; the draws are the
+caught only by the image/IMU consistency test once the offset is of the order of a frame (``flight53``: 49 ms,
+4.9 s after the start) -- what "images and IMU data out of sync" means.  No frame is lost; the draws are the
 same as without the fault.
 """
 

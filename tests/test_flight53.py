@@ -1,0 +1,188 @@
+"""Flight 53 replayed (``flight53``: Ingenuity's 53rd flight scaled -- 10 m up, 40 m north at up to 2.5 m/s,
+land -- with the navigation-camera stamps drifting from the IMU clock from t = 28 s, ``cam_desync_at_s`` at
+``cam_desync_rate`` 1 %: images and IMU data fall out of sync), closed loop with the filter, in both shells.
+
+The flight software's answer is Ingenuity's: the camera time checks' image/IMU consistency test latches
+("imu_mismatch"), the navigator's camera-time failsafe (FS_VIS_ACTION, default land) announces it and lands at
+once where the vehicle is, in its LAND mode -- the same code in the in-process shell and in the autopilot
+process (``autopilot.navigation.planned``).  Figures (from the scenario JSON, ``camera_time_fault``): detection
+delay after the fault, landing distance from the point of detection (horizontal, truth), time from detection
+to touchdown, max tilt in the air.
+
+Default set: the whole flight in process (to just past the touchdown) and the lockstep shell to
+``T_LOCK`` (past the latch, into the landing), bit for bit equal; slow: the lockstep flight to the touchdown.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from autopilot.control.base import VehicleState
+from autopilot.hover_model import HoverModel
+from autopilot.navigation import Navigator, NavParams
+from autopilot.vehicle_api import MissionItem, Mode
+from sitl.scenarios import FLIGHT53_DESYNC_AT_S, NAMES, build
+from sitl.scenarios.run import run_scenario
+
+F = FLIGHT53_DESYNC_AT_S
+T_END = 48.0            # s: in process, past the touchdown (measured at 46.45 s; the plan lands at 52 s)
+T_LOCK = 35.0           # s: lockstep in the default set, 2 s into the landing (latch at 32.93 s)
+CAUSE = "Failsafe: vision/IMU desync (camera time check: imu_mismatch): landing"
+FRAME = 0.034           # s
+
+
+def _fly(shell: str, duration: float) -> dict:
+    return run_scenario("flight53", "nonlinear", seed=0, feedback="ekf", shell=shell, duration=duration)
+
+
+@pytest.fixture(scope="module")
+def flights():
+    with ThreadPoolExecutor(1) as pool:      # the two processes fly while this one flies in process
+        lock = pool.submit(_fly, "lockstep", T_LOCK)
+        inproc = _fly("inprocess", T_END)
+        return inproc, lock.result()
+
+
+def test_flight53_is_a_registered_scenario_with_the_desync():
+    assert "flight53" in NAMES
+    sc = build("flight53", -0.2)
+    assert sc.start == "ground" and sc.land_at == 52.0
+    assert sc.env_defaults == {"cam_desync_at_s": F}
+    # the desync starts 68 % of the way along the 40 m leg, at cruise (Flight 53: 142.5 of 203 m)
+    p, v = sc.trajectory(F).position, sc.trajectory(F).velocity
+    assert 0.6 < p[0] / 40.0 < 0.75 and 2.0 < v[0] <= 2.5 and p[2] == pytest.approx(-10.0)
+    assert max(float(sc.trajectory(t).velocity[0]) for t in np.arange(10.0, 40.0, 0.1)) <= 2.5 + 1e-9
+
+
+def test_the_desync_is_detected_and_the_vehicle_lands_at_once(flights):
+    a, _ = flights
+    ctf = a["camera_time_fault"]
+    print(f"\nflight53 in process: latched {ctf['reason']} at {ctf['t_s']:.2f} s ({ctf['detection_after_fault_s']:.2f} s "
+          f"after the desync, stamp offset {1e3 * ctf['stamp_offset_at_detection_s']:.1f} ms), LAND from "
+          f"{ctf['landing_from_s']:.2f} s, touchdown {ctf['touchdown_s']:.2f} s "
+          f"({ctf['touchdown_after_detection_s']:.2f} s after detection, {ctf['landing_distance_m']:.2f} m from "
+          f"the point of detection), max tilt in the air {ctf['max_tilt_after_fault_deg']:.1f} deg, "
+          f"touchdown {ctf['touchdown_max_tilt_deg']:.1f} deg; {ctf['statustext']}")
+    # detected by the image/IMU consistency test once the drift nears a frame (measured 4.93 s, 49 ms)
+    assert ctf["reason"] == "imu_mismatch" and ctf["fault_at_s"] == F
+    assert 1.0 < ctf["detection_after_fault_s"] < 8.0
+    assert 0.5 * FRAME < ctf["stamp_offset_at_detection_s"] < 2.5 * FRAME
+    # immediate: the failsafe acts at the navigator's next status read (<= 0.1 s), announced, in LAND
+    assert 0.0 <= ctf["landing_from_s"] - ctf["t_s"] <= 0.1 + 1e-9
+    assert ctf["mode"] == "LAND" and ctf["statustext"][0] == CAUSE
+    assert "Landed: touchdown detected, disarming" in ctf["statustext"]
+    assert a["landed"] is True
+    # landed near the point of detection, long before the plan's own landing (measured 2.10 m, 13.52 s)
+    assert ctf["landing_distance_m"] < 4.0
+    assert 8.0 < ctf["touchdown_after_detection_s"] < 16.0
+    assert ctf["touchdown_s"] < 52.0 - 3.0
+    log = a["_log"]
+    i = int(np.searchsorted(log.t, ctf["touchdown_s"]))
+    assert log.state[i, 0] < 40.0 - 1.0            # short of the plan's end point (40 m north)
+    assert ctf["max_tilt_after_fault_deg"] < 10.0  # measured 7.6 (braking from 2.3 m/s in LAND)
+
+
+def test_the_lockstep_shell_flies_the_same_response_bit_for_bit(flights):
+    a, b = flights
+    ca, cb = a["camera_time_fault"], b["camera_time_fault"]
+    for k in ("reason", "t_s", "landing_from_s", "mode", "fault_at_s", "detection_after_fault_s",
+              "stamp_offset_at_detection_s"):
+        assert ca[k] == cb[k], k
+    assert cb["statustext"][0] == CAUSE and cb["touchdown_s"] is None          # (cut before the touchdown)
+    la, lb = a["_log"], b["_log"]
+    n = len(lb.t)
+    assert n == int(T_LOCK * 500) + 1 and np.array_equal(la.t[:n], lb.t)
+    assert np.array_equal(la.state[:n], lb.state) and np.array_equal(la.u[:n], lb.u)
+    assert np.array_equal(la.ref[:n], lb.ref) and np.array_equal(la.est[:n], lb.est, equal_nan=True)
+
+
+@pytest.mark.slow
+def test_the_lockstep_shell_lands_the_same_to_the_touchdown(flights):
+    """The two processes to just past the touchdown: the same figures, the same flight bit for bit."""
+    a, _ = flights
+    b = _fly("lockstep", T_END)
+    assert {k: v for k, v in b["camera_time_fault"].items()} == a["camera_time_fault"]
+    assert b["landed"] is True
+    assert np.array_equal(a["_log"].state, b["_log"].state)
+    assert np.array_equal(a["_log"].est, b["_log"].est, equal_nan=True)
+
+
+# ---- the navigator's failsafe on its own (missions): a fake filter whose time checks latch
+class _Est:
+    def __init__(self):
+        self.camera = True
+        self.reason = ""
+
+    @property
+    def status(self):
+        return SimpleNamespace(healthy=True, aligned=True, reasons=(), on_ground=False, range=None, flow=None,
+                               ground=None, time_checks=SimpleNamespace(fault_reason=self.reason))
+
+    def set_camera_enabled(self, enabled):
+        self.camera = enabled
+
+
+class _Core:
+    def __init__(self, est):
+        self.model = HoverModel.load("ingenuity")
+        self.armed = False
+        self.record = SimpleNamespace(command=None)
+        self.estimator = est
+        self.feedback = "ekf"
+
+    def arm(self):
+        self.armed = True
+
+    def disarm(self):
+        self.armed = False
+
+
+def _state(z):
+    return VehicleState(np.array([0.0, 0.0, z]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+
+def _mission_in_flight(action):
+    est = _Est()
+    nav = Navigator(_Core(est), NavParams(fs_vis_action=float(action)))
+    items = [MissionItem(seq=0, command=22, frame=3, z=5.0),                            # takeoff to 5 m
+             MissionItem(seq=1, command=16, frame=3, x=0.0, y=0.0, z=5.0, param1=30.0)]  # hold there 30 s
+    assert nav.set_mission(items).code == 0
+    t = 0.0
+    nav.update(t, _state(-0.19), True)
+    assert nav.set_mode(Mode.AUTO).code == 0 and nav.arm().code == 0
+    while t < 5.0:
+        t += 0.002
+        nav.update(t, _state(-0.19 - max(0.0, t - 2.5)), False)      # lifted off after the spin-up
+    assert nav.flying and nav.mode == Mode.AUTO
+    nav.drain_events()
+    return nav, est, t
+
+
+def _texts(nav):
+    return [e.text for e in nav.drain_events() if e.kind == "statustext"]
+
+
+@pytest.mark.parametrize("action, mode, said", [
+    (1, Mode.LAND, "landing"), (2, Mode.LAND, "landing"),        # RTL lands too: no position aiding left
+    (3, Mode.AUTO, "continuing mission"), (0, Mode.AUTO, "no action (disabled)"),
+])
+def test_the_navigator_acts_on_a_latched_time_check_within_one_status_read(action, mode, said):
+    nav, est, t = _mission_in_flight(action)
+    est.reason = "imu_mismatch"
+    t0 = t
+    while t < t0 + 0.1 + 0.004:        # the navigator reads the filter's status every 0.1 s
+        t += 0.002
+        nav.update(t, _state(-2.0), False)
+    assert nav.mode == mode
+    assert _texts(nav) == [f"Failsafe: vision/IMU desync (camera time check: imu_mismatch): {said}"]
+    assert nav.status().failsafe.startswith("vision/IMU desync")
+    for _ in range(200):               # once per latch
+        t += 0.002
+        nav.update(t, _state(-2.0), False)
+    assert not any("desync" in x for x in _texts(nav))
+    assert math.isfinite(t)
