@@ -108,13 +108,23 @@ class HilLink:
         self._rbuf = bytearray(65536)      # one receive buffer for the run (recv_into)
         self._rview = memoryview(self._rbuf)
         self.want_truth = True       # False: ODOMETRY is not decoded, ticks carry truth None (a core on its filter)
+        # this process's step on the wall clock: from a tick's arrival to its answer (flight software, GCS endpoint)
+        from .core import CONTROL_PERIOD_US  # (imported here, as in connect(): the module stays light)
+
+        self._period_s = CONTROL_PERIOD_US * 1e-6
+        self._t_rx = 0.0
+        self.step_max_s = 0.0
+        self.steps_over_period = 0   # answers that took longer than one control period (2 ms) of wall time
 
     @property
     def stats(self) -> dict:
-        """Counters, ticks, and ``cpu_s``: this process's CPU time from the first tick to the last one."""
+        """Counters, ticks, ``cpu_s`` (this process's CPU time from the first tick to the last one), and the wall
+        time from a tick's arrival to its answer: ``step_max_ms``, ``steps_over_period`` (longer than one control
+        period: at --speedup 1 such a step alone makes the simulator's period late)."""
         end = self._cpu_last or time.process_time()
         return {**self.parser.stats, **self.counts, "ticks": self.n_ticks,
-                "cpu_s": end - self._cpu0 if self.n_ticks else 0.0}
+                "cpu_s": end - self._cpu0 if self.n_ticks else 0.0, "step_max_ms": self.step_max_s * 1e3,
+                "steps_over_period": self.steps_over_period}
 
     # ---- connection
     def connect(self) -> None:
@@ -216,6 +226,7 @@ class HilLink:
                     if self._timeout != self.link_timeout_s:
                         self._timeout = self.link_timeout_s
                         M.kernel_timeouts(self.sock, self._timeout)      # no poll() per call from here on
+                    self._t_rx = time.perf_counter()
                     return tick
             if self.peer_ended:
                 self._cpu_last = time.process_time()
@@ -305,6 +316,11 @@ class HilLink:
             M.add_estimate(w, t_us, *estimate)
         M.add_actuator_controls(w, t_us, controls, armed)
         self._send(w.take())
+        dt = time.perf_counter() - self._t_rx
+        if dt > self.step_max_s:
+            self.step_max_s = dt
+        if dt > self._period_s:
+            self.steps_over_period += 1
 
 
 __all__ = ["TRUTH_REQUESTS", "HilLink", "LinkError", "LinkLost", "Sample", "Tick", "build_core",

@@ -24,6 +24,8 @@ Figures, per vehicle and in all:
   wall deadline of the tick they were built from (``wall0_unix_s + time_boot_ms / X`` from the record): the
   pacer's release of that tick's sensors, the autopilot's step, the GCS send, the client's receipt; p50 / p95 /
   max (meaningful at ``--speedup`` > 0);
+- the autopilot's own step (``autopilot.hil_link``: wall time from a tick's arrival to its answer): the
+  steps longer than one control period and the longest;
 - link losses: GCS link lost (STATUSTEXT "GCS link lost" seen by the client) and HIL link lost (the
   launcher's output);
 - crosstalk: the sysids each client heard (only its own vehicle's is a pass), the waypoints it saw reached
@@ -438,6 +440,12 @@ def _judge(v: dict, speedup: float) -> dict:
                                            "max_late_at_s", "late_ms_hist", "slips", "slipped_s", "ticks",
                                            "sim_time_s", "rtf")}
     r["tail"] = err.strip().splitlines()[-3:]
+    ap_line = [ln for ln in err.splitlines() if ln.startswith("autopilot: ") and "); link {" in ln]
+    try:         # the autopilot's own step on the wall clock (hil_link: tick arrival to answer)
+        ap = json.loads(ap_line[-1].split("); link ", 1)[1]) if ap_line else {}
+    except ValueError:
+        ap = {}
+    r["autopilot"] = {k: ap.get(k) for k in ("ticks", "cpu_s", "step_max_ms", "steps_over_period")}
     if v["client"] == "mars-gcs":
         text = (d / "client.out").read_text(errors="replace").strip()
         try:
@@ -521,7 +529,9 @@ def figures_text(res: dict) -> str:
                      f"slips {rec.get('slips') or 0} ({rec.get('slipped_s') or 0.0:.2f} s) "
                      f"mission_missed {v['mission_missed_periods']} mission_max_late_ms "
                      f"{v['mission_max_late_ms']:.1f} gcs_link_lost {v['gcs_link_lost']} "
-                     f"hil_link_lost {v['hil_link_lost']} rtf {rec.get('rtf') or 0:.2f}{rate}{lat_s}")
+                     f"hil_link_lost {v['hil_link_lost']} rtf {rec.get('rtf') or 0:.2f} autopilot_steps_over_period "
+                     f"{v['autopilot'].get('steps_over_period')} step_max_ms "
+                     f"{v['autopilot'].get('step_max_ms') or 0.0:.1f}{rate}{lat_s}")
     lines.append(f"load_vehicles {len(res['vehicles'])} speedup {res['speedup']:g} ok "
                  f"{sum(v['ok'] for v in res['vehicles'])}/{len(res['vehicles'])} ready_s {res.get('ready_s', 0):.1f} "
                  f"fly_wall_s {res.get('fly_wall_s', 0):.1f}")
