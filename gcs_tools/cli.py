@@ -110,6 +110,8 @@ def run(args) -> int:
 
     if args.cmd in ("upload",):
         m = missionfile.load(args.file)     # bad files fail before any traffic
+    if args.cmd == "takeoff" and not (math.isfinite(args.alt) and args.alt > 0):     # ... and bad values too
+        raise ValueError(f"takeoff altitude must be a positive number of metres, not {args.alt}")
     log = getattr(args, "log", None)
     from .mav import read_signing_key
 
@@ -137,8 +139,6 @@ def run(args) -> int:
         if args.cmd == "mode":
             return _ack(args, f"mode {args.name.upper()}", v.set_mode(args.name))
         if args.cmd == "takeoff":
-            if not (math.isfinite(args.alt) and args.alt > 0):
-                raise ValueError(f"takeoff altitude must be a positive number of metres, not {args.alt}")
             for what, ack in (("mode GUIDED", lambda: v.set_mode("GUIDED")), ("arm", lambda: v.arm_when_ready()),
                               ("takeoff", lambda: v.command(22, 0, 0, 0, math.nan, math.nan, math.nan,
                                                             args.alt))):
