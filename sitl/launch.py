@@ -165,11 +165,19 @@ def spawn(args: list[str], **kw) -> subprocess.Popen:
 
 
 def gcs_available() -> tuple[bool, str]:
-    try:
-        from autopilot.gcs.endpoint import GcsEndpoint  # noqa: F401
-        from autopilot.navigation import Navigator  # type: ignore[attr-defined]  # noqa: F401
-    except ImportError as exc:
-        return False, str(exc)
+    """Whether this build has the ground-station endpoint: its modules and pymavlink, looked up without
+    importing them (the import cost the launcher ~0.5 s before it could start the two processes; an endpoint
+    that is there but fails to import is reported by the autopilot process, one line, exit 1)."""
+    import importlib.util
+
+    import autopilot
+
+    base = Path(autopilot.__file__).resolve().parent
+    for rel in ("gcs/endpoint.py", "navigation/navigator.py"):
+        if not (base / rel).is_file():
+            return False, f"No module named 'autopilot.{rel[:-3].replace('/', '.')}'"
+    if importlib.util.find_spec("pymavlink") is None:
+        return False, "No module named 'pymavlink'"
     return True, ""
 
 
