@@ -54,16 +54,17 @@ ANALYSIS_TESTS = ("tests/test_review_physics.py",
                   "tests/test_margins.py::test_gain_margins_upward_from_a_third_order_loop",
                   "tests/test_margins.py::test_gain_margins_of_a_conditionally_stable_loop",
                   "tests/test_trim_linearize.py", "tests/test_shipped_model.py")
-ESTIMATION_TESTS = ("tests/test_estimation_aiding.py", "tests/test_estimation_update.py",
-                    "tests/test_timecheck.py", "tests/test_estimation_filter.py", "tests/test_estimation_synth.py",
-                    "tests/test_flight6.py")
+TIMECHECK_TESTS = ("tests/test_timecheck.py", "tests/test_flight6.py")
+AIDING_TESTS = ("tests/test_estimation_aiding.py", "tests/test_estimation_update.py", "tests/test_estimation_filter.py")
+ESTIMATION_TESTS = ("tests/test_estimation_filter.py", "tests/test_estimation_aiding.py",
+                    "tests/test_estimation_synth.py", "tests/test_flight6.py")
 HIL_TESTS = ("tests/test_hil_codec.py", "tests/test_fuzz_links.py", "tests/test_hil.py", "tests/test_px4_standin.py")
 GCS_TESTS = ("tests/test_gcs_endpoint_mission.py", "tests/test_gcs_endpoint_params.py",
              "tests/test_gcs_personality.py")
 NAV_TESTS = ("tests/test_navigation.py", "tests/test_guided_safety.py", "tests/test_guided_examples.py")
 SENSOR_TESTS = ("tests/test_sensors.py", "tests/test_hil_codec.py")
 SUBSETS = {"model": MODEL_TESTS, "control": CONTROL_TESTS, "analysis": ANALYSIS_TESTS,
-           "estimation": ESTIMATION_TESTS, "hil": HIL_TESTS, "gcs": GCS_TESTS, "navigation": NAV_TESTS,
+           "timecheck": TIMECHECK_TESTS, "estimation": ESTIMATION_TESTS, "aiding": AIDING_TESTS, "hil": HIL_TESTS, "gcs": GCS_TESTS, "navigation": NAV_TESTS,
            "sensors": SENSOR_TESTS}
 
 
@@ -107,9 +108,9 @@ MUTANTS = (
     Mutant("M12", "sitl/model.py", "fz += R[2, 2] * m * g", "fz += R[2, 2] * m * g * 0.99",
            "gravity 1 % weak in body z", "model"),
     # ---- autopilot/control: kernels, PID, allocation
-    Mutant("C1", "autopilot/control/kernels.py", "ex = aw * px + ax * pw + ay * pz - az * py",
-           "ex = aw * px + ax * pw - ay * pz + az * py",
-           "attitude error q_p (x) q^-1 (world axes) in its x component", "control"),
+    Mutant("C1", "autopilot/control/kernels.py", "ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, pw, px, py, pz)",
+           "ew, ex, ey, ez = quat_mul(pw, px, py, pz, qw, -qx, -qy, -qz)",
+           "attitude error q_p (x) q^-1 (world axes) instead of q^-1 (x) q_p (body axes)", "control"),
     Mutant("C2", "autopilot/control/kernels.py", "eyaw = _wrap_pi(yaw_sp - yaw)", "eyaw = _wrap_pi(yaw - yaw_sp)",
            "baseline heading error sign", "control"),
     Mutant("C3", "autopilot/control/kernels.py", "if (upper and di < 0.0) or ((not upper) and di > 0.0):",
@@ -128,8 +129,8 @@ MUTANTS = (
            "control"),
     Mutant("C8", "autopilot/control/kernels.py", "a_y = -sy * a_n + cy * a_e", "a_y = sy * a_n + cy * a_e",
            "baseline NED -> heading frame rotation sign", "control"),
-    Mutant("C9", "autopilot/control/kernels.py", "t0 = C[NL_JX] * al0 + (w1 * jw2 - w2 * jw1)",
-           "t0 = C[NL_JX] * al0 - (w1 * jw2 - w2 * jw1)", "nonlinear controller's gyroscopic term sign (roll)",
+    Mutant("C9", "autopilot/control/kernels.py", "gx, gy, gz = cross3(w0, w1, w2, jw0, jw1, jw2)",
+           "gx, gy, gz = cross3(jw0, jw1, jw2, w0, w1, w2)", "nonlinear controller's gyroscopic term sign",
            "control"),
     # ---- sitl/analysis
     Mutant("A1", "sitl/analysis/linearize.py", "d2 = cd(fun, z0, j, h / 2)", "d2 = cd(fun, z0, j, h / 3)",
@@ -142,21 +143,21 @@ MUTANTS = (
            "fit box lets a negative parameter's bound flip sign", "analysis"),
     # ---- autopilot/estimation: camera time checks, health, filter, aiding models (issue 14)
     Mutant("E01", "autopilot/estimation/timecheck.py", "elif abs(lat - self.lat_ref) >", "elif (lat - self.lat_ref) >",
-           "latency test one-sided (a stamp shifted forward is not seen)", "estimation"),
+           "latency test one-sided (a stamp shifted forward is not seen)", "timecheck"),
     Mutant("E02", "autopilot/estimation/timecheck.py",
            "if k < 1 or abs(step - k * self.period_us) > self.p.tchk_period_tol * self.period_us:", "if k < 1:",
-           "sequence test: a non-integer frame step accepted", "estimation"),
+           "sequence test: a non-integer frame step accepted", "timecheck"),
     Mutant("E03", "autopilot/estimation/timecheck.py", "if sum(self._seq_fail) >= self.p.tchk_max_reject:",
-           "if sum(self._seq_fail) > self.p.tchk_max_reject:", "sequence fault latches one reject late", "estimation"),
+           "if sum(self._seq_fail) > self.p.tchk_max_reject:", "sequence fault latches one reject late", "timecheck"),
     Mutant("E04", "autopilot/estimation/timecheck.py", "self.lat_ref += 0.05 * (lat - self.lat_ref)",
-           "self.lat_ref += 0.05 * (self.lat_ref - lat)", "latency reference runs away from the latency", "estimation"),
+           "self.lat_ref += 0.05 * (self.lat_ref - lat)", "latency reference runs away from the latency", "timecheck"),
     Mutant("E05", "autopilot/estimation/timecheck.py",
            "self.llr = float(self._sums[1] - min(self._sums[0], self._sums[2]))",
            "self.llr = float(self._sums[1] - max(self._sums[0], self._sums[2]))",
-           "IMU-consistency statistic against the worse shifted hypothesis", "estimation"),
+           "IMU-consistency statistic against the worse shifted hypothesis", "timecheck"),
     Mutant("E06", "autopilot/estimation/timecheck.py",
            "            return False                    # a bad stamp neither advances the sequence nor the latency\n",
-           "", "a rejected stamp still advances the sequence and the latency", "estimation"),
+           "", "a rejected stamp still advances the sequence and the latency", "timecheck"),
     Mutant("E07", "autopilot/estimation/health.py",
            "return (t_us - last) <= timeout_s * 1e6 and self.consecutive < rej_max",
            "return (t_us - last) <= timeout_s * 1e6 or self.consecutive < rej_max",
@@ -193,21 +194,21 @@ MUTANTS = (
     Mutant("E20", "autopilot/estimation/filter.py", "if sd[2] > p.hgt_sd_max:", "if sd[2] > 10.0 * p.hgt_sd_max:",
            "health: height sigma limit 10x", "estimation"),
     Mutant("E21", "autopilot/estimation/aiding/range.py", "H[0, 2] = -1.0 / r33", "H[0, 2] = 1.0 / r33",
-           "rangefinder Jacobian sign in height", "estimation"),
+           "rangefinder Jacobian sign in height", "aiding"),
     Mutant("E22", "autopilot/estimation/aiding/range.py", "if r33 < cos_max_tilt or r33 <= 1e-6:", "if r33 <= 1e-6:",
-           "rangefinder used beyond its maximum tilt", "estimation"),
+           "rangefinder used beyond its maximum tilt", "aiding"),
     Mutant("E23", "autopilot/estimation/aiding/flow.py", "hy = theta_raw[1] - bgy * T + T * vcx / d",
-           "hy = theta_raw[1] - bgy * T - T * vcx / d", "flow model: forward velocity sign in flow_y", "estimation"),
+           "hy = theta_raw[1] - bgy * T - T * vcx / d", "flow model: forward velocity sign in flow_y", "aiding"),
     Mutant("E24", "autopilot/estimation/aiding/flow.py", "sd = noise * T * math.sqrt(max(1.0, qual_ref / q))",
-           "sd = noise * T", "flow noise ignores the quality", "estimation"),
+           "sd = noise * T", "flow noise ignores the quality", "aiding"),
     Mutant("E25", "autopilot/estimation/aiding/tilt.py", "y[1] = pitch + math.asin(r31)", "y[1] = pitch - math.asin(r31)",
-           "inclinometer pitch innovation sign", "estimation"),
+           "inclinometer pitch innovation sign", "aiding"),
     Mutant("E26", "autopilot/estimation/aiding/leveling.py", "f0 = -cfg.gravity * R[2]            # R^T (0, 0, -g)",
-           "f0 = cfg.gravity * R[2]", "leveling: gravity's sign", "estimation"),
+           "f0 = cfg.gravity * R[2]", "leveling: gravity's sign", "aiding"),
     Mutant("E27", "autopilot/estimation/aiding/stationary.py", "H[3:6, 9:12] = np.eye(3)", "H[3:6, 9:12] = -np.eye(3)",
-           "zero-rate Jacobian sign", "estimation"),
+           "zero-rate Jacobian sign", "aiding"),
     Mutant("E28", "autopilot/estimation/aiding/stationary.py", "H[0, 3] = H[1, 4] = 1.0", "H[0, 3] = H[1, 3] = 1.0",
-           "zero horizontal velocity: east row observes north", "estimation"),
+           "zero horizontal velocity: east row observes north", "aiding"),
     # ---- HIL codec (autopilot/mavlink_hil.py), simulator side (sitl/hil.py), autopilot side (autopilot/hil_link.py)
     Mutant("X01", "autopilot/mavlink_hil.py", "i16(v[0] * 100.0), i16(v[1] * 100.0),",
            "i16(v[0] * 1000.0), i16(v[1] * 1000.0),", "HIL_STATE_QUATERNION horizontal velocity in mm/s, not cm/s",
@@ -244,8 +245,8 @@ MUTANTS = (
     Mutant("X14", "autopilot/hil_link.py", "if M.distance_orientation(fr.payload) != M.ROT_PITCH_270:",
            "if M.distance_orientation(fr.payload) > M.ROT_PITCH_270:", "a forward-looking rangefinder taken as height",
            "hil"),
-    Mutant("X15", "autopilot/hil_link.py", "if fields & M.HIL_SENSOR_IMU != M.HIL_SENSOR_IMU:",
-           "if not fields & M.HIL_SENSOR_IMU:", "a HIL_SENSOR with part of the IMU fields accepted", "hil"),
+    Mutant("X15", "autopilot/hil_link.py", "if fields and fields & M.HIL_SENSOR_IMU != M.HIL_SENSOR_IMU:",
+           "if fields and not fields & M.HIL_SENSOR_IMU:", "a HIL_SENSOR with part of the IMU fields accepted", "hil"),
     Mutant("X16", "autopilot/hil_link.py", "truth, self._truth = self._truth, None", "truth = self._truth",
            "the last truth sticks to every later tick", "hil"),
     # ---- autopilot/gcs: mission and parameter protocols
@@ -397,11 +398,11 @@ def main(argv=None) -> int:
             return 2
         mutants = [m for m in mutants if m.id in want]
     if args.subset:
-        groups = {s.strip() for s in args.subset.split(",")}
-        if groups - set(SUBSETS):
-            print(f"error: unknown subset(s) {', '.join(sorted(groups - set(SUBSETS)))}", file=sys.stderr)
+        order = [s.strip() for s in args.subset.split(",")]
+        if set(order) - set(SUBSETS):
+            print(f"error: unknown subset(s) {', '.join(sorted(set(order) - set(SUBSETS)))}", file=sys.stderr)
             return 2
-        mutants = [m for m in mutants if m.subset in groups]
+        mutants = sorted((m for m in mutants if m.subset in order), key=lambda m: order.index(m.subset))
     with tempfile.TemporaryDirectory(prefix="mutation_probe_") as tmp:
         tree, cache, gains = Path(tmp) / "tree", Path(tmp) / "numba_cache", Path(tmp) / "gains"
         tree.mkdir()
@@ -423,7 +424,7 @@ def main(argv=None) -> int:
                                 text=True).stdout.strip()
         print(f"tree: {'working tree' if args.worktree else 'HEAD'} {commit}", flush=True)
         if not args.no_baseline:
-            for name in sorted({m.subset for m in mutants}):
+            for name in dict.fromkeys(m.subset for m in mutants):
                 status, dt, tail = _run_tests(tree, SUBSETS[name], cache, gains, args.timeout)
                 print(f"baseline {name:10s} {status:8s} {dt:6.0f} s  {tail}", flush=True)
                 if status != "passed":
