@@ -12,7 +12,8 @@ first tick to the last, the sitl process's from the autopilot's connection to th
 exclude interpreter start-up and imports, which the ``*_e2e_s`` figures include).  ``mission_rtf`` is end to
 end: the vehicle's simulated time when ``mars-gcs fly`` exits (its JSON ``sim_time_s``: start-up on the pad,
 upload, arming, the flight, landing, disarm) / the wall time from starting ``mars-sitl`` (interpreters, imports,
-kernel loads, connection included) to that exit.  With ``--repeat N`` the median of N is quoted.  The CPU
+kernel loads, connection included) to that exit; ``warm_start_s`` is the part of it from the launch to the
+autopilot's connection line (its first tick follows at once; numba's cache warm).  With ``--repeat N`` the median of N is quoted.  The CPU
 figures are the processes' own accounting (user + system) over the flight: ``cpu_rtf`` = simulated s / CPU s
 (in process), simulated s / the busier process's CPU s (lockstep: the pipelined pair on two free cores) --
 what the code would reach on an otherwise idle machine, apart from the link's wake-up latencies; ``*_us_per_tick``
@@ -60,8 +61,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
-
-from sitl.scenarios.run import run_scenario  # noqa: E402
 
 SCENARIO, CONTROLLER, FEEDBACK = "complex-gust", "nonlinear", "ekf"
 MISSION = REPO / "missions" / "default.plan"
@@ -160,6 +159,8 @@ class Pinner(threading.Thread):
 
 # ---------------------------------------------------------------- the scenario flights
 def fly(shell: str, seed: int, duration: float | None, pin: bool = False) -> dict:
+    from sitl.scenarios.run import run_scenario  # here: an argument error is reported without the imports
+
     pinner = None
     if pin and shell == "lockstep":
         pinner = Pinner()
@@ -236,6 +237,9 @@ def mission(instance: int, feedback: str = "ekf", timeout: float = 600.0) -> dic
                                      "--feedback", feedback, "--out", f"udp:127.0.0.1:{port}"],
                                     cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=fe, stderr=fe,
                                     start_new_session=True)
+            ready: list[float] = []
+            watch = threading.Thread(target=_watch_ready, args=(err, t0, ready, sitl), daemon=True)
+            watch.start()
             try:
                 fly_p = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "fly", str(MISSION), "--connect",
                                         f"udpin:127.0.0.1:{port}", "--json", "--wait", "600", "--timeout",
@@ -248,13 +252,21 @@ def mission(instance: int, feedback: str = "ekf", timeout: float = 600.0) -> dic
         raise RuntimeError(f"mars-gcs fly printed nothing (exit {fly_p.returncode}): {fly_p.stderr.strip()[-500:]}"
                            f"\nmars-sitl: {log[-800:]}")
     res = json.loads(fly_p.stdout.strip().splitlines()[-1])
-    ready = None
-    for line in log.splitlines():
-        if line.startswith("autopilot: instance"):
-            ready = line
     sim = float(res.get("sim_time_s", res["flight_time_s"]))
     return {"sim_s": sim, "flight_time_s": float(res["flight_time_s"]), "wall_s": wall, "rtf": sim / wall,
-            "ok": bool(res["ok"]), "cpu_s": _children_cpu() - ch0, "ready": ready is not None}
+            "ok": bool(res["ok"]), "cpu_s": _children_cpu() - ch0, "start_s": ready[0] if ready else float("nan")}
+
+
+def _watch_ready(err: Path, t0: float, ready: list, proc: subprocess.Popen) -> None:
+    """The warm start: wall s from the launch to the autopilot's connection line (its first tick follows)."""
+    while proc.poll() is None and not ready:
+        try:
+            if "\nautopilot: instance" in "\n" + err.read_text(errors="replace"):
+                ready.append(time.perf_counter() - t0)
+                return
+        except OSError:
+            pass
+        time.sleep(0.005)
 
 
 def rotorpy(python: str, seconds: float) -> dict:
@@ -313,7 +325,8 @@ def main(argv=None) -> int:
             m = mission(args.instance)
             runs["mission"].append(m)
             print(f"mission   run {i + 1}: {MISSION.name}: sim {m['sim_s']:.1f} s (flight {m['flight_time_s']:.1f} s) "
-                  f"in {m['wall_s']:.2f} s wall from the launch, rtf {m['rtf']:.2f}, ok {m['ok']}, cpu {m['cpu_s']:.2f} s "
+                  f"in {m['wall_s']:.2f} s wall from the launch (connected after {m['start_s']:.2f} s), rtf "
+                  f"{m['rtf']:.2f}, ok {m['ok']}, cpu {m['cpu_s']:.2f} s "
                   f"(all processes, start-up included), load {load:.1f} on {NCPU} cores", flush=True)
     rp = None
     if args.rotorpy:
@@ -350,6 +363,8 @@ def main(argv=None) -> int:
         print(f"rotorpy_rtf {rp['rtf']:.2f} {note(rp['rtf'], ref, load)}")
         print(f"rotorpy_cpu_rtf {rp['cpu_rtf']:.2f}")
     if runs["mission"]:
+        print(f"warm_start_s {med('mission', 'start_s'):.2f} (mars-sitl launched to the autopilot connected, "
+              f"load {load:.1f} on {NCPU} cores)")
         print(f"mission_wall_s {med('mission', 'wall_s'):.2f}")
         print(f"mission_rtf {med('mission', 'rtf'):.2f} {note(med('mission', 'rtf'), ref, load)}")
     print(f"inprocess_rtf {med('inprocess', 'rtf'):.2f} {note(med('inprocess', 'rtf'), ref, load)}")
