@@ -90,7 +90,8 @@ def _trajectory_kernel(t, t0, t1, step, seg_start, seg_end, ex, out):
 
 
 _POWERS = np.array([2.0, 3.0, 4.0, 5.0])
-_new_setpoint = object.__new__
+_ndarray = np.ndarray
+_new_tuple = tuple.__new__
 
 
 class TrajectoryGuidance:
@@ -125,10 +126,7 @@ class TrajectoryGuidance:
             return self.trajectory(t)
         o = np.empty((3, 4))
         _trajectory_kernel(float(t), self._t0, self._t1, self._step, tab[0], tab[1], _POWERS, o)
-        # Setpoint's fields set directly (its dataclass __init__ is Python-level; the values are its own)
-        sp = _new_setpoint(Setpoint)
-        sp.__dict__.update(position=o[0, :3], yaw=float(o[0, 3]), velocity=o[1, :3], acceleration=o[2, :3])
-        return sp
+        return Setpoint(o[0, :3], float(o[0, 3]), o[1, :3], o[2, :3])     # (positional: the fastest call)
 
     def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput:
         return GuidanceOutput(self.setpoint(t), t >= self._land_from)
@@ -151,8 +149,7 @@ class CoreOutput(NamedTuple):
 
 
 def truth_to_state(s: TruthSample) -> VehicleState:
-    return VehicleState(position=np.array(s.position), velocity=np.array(s.velocity),
-                        quaternion=np.array(s.quaternion), rates=np.array(s.rates))
+    return VehicleState(np.array(s.position), np.array(s.velocity), np.array(s.quaternion), np.array(s.rates))
 
 
 @dataclass
@@ -236,8 +233,9 @@ class FlightCore:
         for s in samples:
             est.handle(s)
         p, v, q, w = est.output()
-        return VehicleState(position=np.asarray(p), velocity=np.asarray(v), quaternion=np.asarray(q),
-                            rates=np.asarray(w))
+        if type(p) is _ndarray and type(v) is _ndarray and type(q) is _ndarray and type(w) is _ndarray:
+            return VehicleState(p, v, q, w)           # (NavFilter's output: arrays already; positional: fastest)
+        return VehicleState(np.asarray(p), np.asarray(v), np.asarray(q), np.asarray(w))
 
     def step(self, t_us: int, samples: Sequence[Sample], truth: TruthSample | None = None) -> CoreOutput:
         st = self.estimate(t_us, samples, truth)
@@ -259,14 +257,14 @@ class FlightCore:
             if self.on_ground and st.position[2] < self.ground_z - self.land.liftoff_height:
                 self._set_on_ground(False)   # lifted off
             rec.command = cmd
-            return CoreOutput(cmd.u, True, cmd.saturated)
+            return _new_tuple(CoreOutput, (cmd.u, True, cmd.saturated))   # (skips the NamedTuple's Python __new__)
         if self.armed:   # armed with nothing to fly: hold idle (spinning on the ground)
             self.controller.reset()
         self._set_on_ground(True)
         if self._at_rest is not True:
             self._set_at_rest(True)
         rec.command = None
-        return CoreOutput(self.idle_u, self.armed, self._no_sat)
+        return _new_tuple(CoreOutput, (self.idle_u, self.armed, self._no_sat))
 
     def _touched_down(self, st: VehicleState, sp: Setpoint) -> bool:
         return (abs(st.position[2] - sp.position[2]) < self.land.height_tol

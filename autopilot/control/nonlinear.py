@@ -97,7 +97,7 @@ class NonlinearController(Controller):
                             sp.velocity, sp.acceleration, float(sp.yaw), float(dt), self._C, self._A, self._G, self._S,
                             u, sat, self._info):
             raise ControllerError(f"nonlinear controller: non-finite state or setpoint, or bad dt ({dt!r})")
-        return Command(u=u, saturated=sat)
+        return Command(u, sat, {})        # (positional, the info dict given: the fastest construction)
 
     def last_info(self) -> dict:
         i = self._info.copy()
