@@ -10,9 +10,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from . import model
-from .environment import Atmosphere
+from .environment import Atmosphere, wind
 from .params import EnvironmentParams, VehicleParams
 
 
@@ -154,3 +155,201 @@ class Plant:
     def last(self) -> np.ndarray:
         """Auxiliary outputs (model.AUX_*) at the start of the last step."""
         return self._aux
+
+
+# ----------------------------------------------------------------------------- the plant side's tick kernels
+# ``sitl.runner.PlantSide`` keeps its whole per-tick state in three float64 arrays, so that a tick is one or
+# two compiled calls with few arguments (numba unboxes every argument at each call: ~0.2 us each):
+#   S  work vector (layout S_*): the state x_k, the physics buffers, the command held, the wind at (t_k, x_k),
+#      the model's derivative at x_k for the sensors, the last setpoint logged, the checks, the jump count;
+#   P  parameters (layout P_*): the atmosphere, the command channels, the rates, the stability limits, then
+#      the packed wind field (``sitl.environment.wind``, layout W_*) to the end;
+#   LOG  the flight log, one row per control tick (columns L_*): t, x, setpoint, command, estimate, wind,
+#      saturated, command jump.
+# The model constants travel separately (``Plant.consts``: the faults of ``sitl.faults`` change the rotor
+# speed in them).  Every expression below is the one of the Python code it replaced, in the same order, so
+# the flights are the same bit for bit.
+NX, NAUX = model.NX, model.NAUX
+S_X = 0                       # x_k (NX)
+S_XA = S_X + NX               # physics buffers (NX, NX)
+S_XB = S_XA + NX
+S_U = S_XB + NX               # the command held from t_k (4, rad)
+S_W = S_U + 4                 # wind at (t_k, x_k) (3)
+S_WS = S_W + 3                # wind of a later physics sub-step (3)
+S_XDOT = S_WS + 3             # derivative at x_k with zero command (NX): the IMU's angular acceleration
+S_AUX = S_XDOT + NX           # its aux outputs (NAUX): specific force, ...
+S_RAUX = S_AUX + NAUX         # aux of the last physics step (NAUX)
+S_SP = S_RAUX + NAUX          # the setpoint logged last (4, float32-rounded)
+S_CHK = S_SP + 4              # the last record's checks: finite, tilt (rad), position error (m)
+S_NJUMP = S_CHK + 3           # command jumps in the chatter window
+S_LEN = S_NJUMP + 1
+
+P_RHO0, P_INVH = 0, 1         # atmosphere: density at home (kg/m^3), 1 / scale height (1/m)
+P_HALF = 2                    # (4) half the actuators' ranges: a jump is a change of more than this
+P_CEN = 6                     # (4) the HIL channels' centres (rad)
+P_CHH = 10                    # (4) the HIL channels' half travels (rad)
+P_IDLE = 14                   # idle collective (rad)
+P_DT, P_SUB = 15, 16          # physics step (s), physics steps per control tick
+P_NWIN, P_RING = 17, 18       # chatter window (ticks); 1: the log is a ring
+P_MAXTILT, P_MAXERR, P_MAXJUMPS = 19, 20, 21
+P_ZERO_U = 22                 # (4) zeros: the command of the sensors' derivative
+P_WIND = 26                   # the packed wind field, to the end
+P_LEN0 = P_WIND
+
+L_T, L_X, L_REF, L_U, L_EST, L_W, L_SAT, L_JUMP = 0, 1, 1 + NX, 5 + NX, 9 + NX, 19 + NX, 22 + NX, 23 + NX
+L_LEN = 24 + NX
+
+# record codes: the first failed check of a tick (``sitl.runner.PlantSide._check`` words them)
+REC_OK, REC_NONFINITE, REC_TILT, REC_ERROR, REC_CHATTER = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _row(k, LOG, P):
+    cap = LOG.shape[0]
+    return k % cap if P[P_RING] != 0.0 else k
+
+
+@njit(cache=True)
+def observe_kernel(k, S, P, LOG, consts, deriv):
+    """Tick k's log row (t_k, x_k, the wind at (t_k, x_k)); with ``deriv`` the model's derivative at x_k for
+    the sensors (zero command: it only drives the servo rates), in S[S_XDOT:], S[S_AUX:].  -> the row."""
+    i = _row(k, LOG, P)
+    t = k * (int(P[P_SUB]) * P[P_DT])
+    LOG[i, L_T] = t
+    for j in range(NX):
+        LOG[i, L_X + j] = S[S_X + j]
+    w = S[S_W:S_W + 3]
+    wind.wind_kernel(t, S[S_X], S[S_X + 1], S[S_X + 2], P[P_WIND:], w)
+    for j in range(3):
+        LOG[i, L_W + j] = w[j]
+    if deriv:
+        rho = P[P_RHO0] * math.exp(S[S_X + 2] * P[P_INVH])     # Atmosphere.density(-z)
+        model.derivatives(S[S_X:S_X + NX], P[P_ZERO_U:P_ZERO_U + 4], w, rho, consts, S[S_XDOT:S_XDOT + NX],
+                          S[S_AUX:S_AUX + NAUX])
+    return i
+
+
+@njit(cache=True)
+def advance_kernel(k, S, P, LOG, consts):
+    """Physics x_k -> x_{k+1} (``P_SUB`` RK4 steps, the command S[S_U:] held, the wind of each step's start;
+    the first step's is the one ``observe_kernel`` logged) into S[S_X:]; logs the command held on tick k's
+    row.  -> 0, or 1 + 2 j (the rotor inflow did not converge in step j) or 2 + 2 j (non-finite state)."""
+    i = _row(k, LOG, P)
+    u = S[S_U:S_U + 4]
+    for j in range(4):
+        LOG[i, L_U + j] = u[j]
+    dt = P[P_DT]
+    sub = int(P[P_SUB])
+    t = k * (sub * dt)
+    W = P[P_WIND:]
+    x = S[S_X:S_X + NX]
+    aux = S[S_RAUX:S_RAUX + NAUX]
+    cur = x
+    for j in range(sub):
+        tj = t + j * dt
+        if j:
+            w = S[S_WS:S_WS + 3]
+            wind.wind_kernel(tj, cur[0], cur[1], cur[2], W, w)
+        else:
+            w = S[S_W:S_W + 3]
+        rho = P[P_RHO0] * math.exp(cur[2] * P[P_INVH])
+        xnew = S[S_XA:S_XA + NX] if j % 2 == 0 else S[S_XB:S_XB + NX]
+        if model.rk4_step(cur, u, w, rho, dt, consts, xnew, aux) != 0.0:
+            return 1 + 2 * j
+        if not math.isfinite(xnew[0] + xnew[2] + xnew[7] + xnew[10] + xnew[13]):
+            return 2 + 2 * j
+        cur = xnew
+    for j in range(NX):
+        x[j] = cur[j]
+    return 0
+
+
+@njit(cache=True)
+def channels_kernel(u, armed, S, P):
+    """The core's u (rad) through the HIL channel encoding (float32 controls) and decoding into the command
+    held from the next tick, S[S_U:] (``autopilot.actuators.encode_controls`` -> ``sitl.actuators``)."""
+    out = S[S_U:S_U + 4]
+    if not armed:
+        out[0], out[1], out[2], out[3] = P[P_IDLE], 0.0, 0.0, 0.0
+        return
+    for i in range(4):
+        centre, half = P[P_CEN + i], P[P_CHH + i]
+        c = (u[i] - centre) / half
+        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+        c = np.float64(np.float32(c))            # the link's float32 control
+        if not np.isfinite(c):
+            c = 0.0
+        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+        out[i] = centre + c * half
+
+
+@njit(cache=True)
+def record_kernel(k, S, P, LOG, has_sp, s0, s1, s2, s3, has_est, p, v, q, saturated):
+    """Tick k's setpoint (float32-rounded, or the last one held), estimate and saturation into its log row,
+    the command-jump count of the chatter window, the checks (S[S_CHK:]: finite, tilt, position error).
+    -> the first failed check (REC_*), REC_OK if none."""
+    cap = LOG.shape[0]
+    i = _row(k, LOG, P)
+    nwin = int(P[P_NWIN])
+    sp = S[S_SP:S_SP + 4]
+    if has_sp:
+        sp[0], sp[1] = np.float64(np.float32(s0)), np.float64(np.float32(s1))
+        sp[2], sp[3] = np.float64(np.float32(s2)), np.float64(np.float32(s3))
+    for j in range(4):
+        LOG[i, L_REF + j] = sp[j]
+    if has_est:
+        for j in range(3):
+            LOG[i, L_EST + j] = p[j]
+            LOG[i, L_EST + 3 + j] = v[j]
+        for j in range(4):
+            LOG[i, L_EST + 6 + j] = q[j]
+    LOG[i, L_SAT] = 1.0 if saturated else 0.0
+    finite = 1.0
+    for j in range(NX):
+        if not np.isfinite(LOG[i, L_X + j]):
+            finite = 0.0
+    qx, qy = LOG[i, L_X + 4], LOG[i, L_X + 5]
+    c = 1.0 - 2.0 * (qx * qx + qy * qy)
+    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+    tilt = np.arccos(c)
+    err = np.sqrt((LOG[i, L_X] - sp[0]) ** 2 + (LOG[i, L_X + 1] - sp[1]) ** 2 + (LOG[i, L_X + 2] - sp[2]) ** 2)
+    S[S_CHK], S[S_CHK + 1], S[S_CHK + 2] = finite, tilt, err
+    jump = False
+    if k > 0:
+        ip = (k - 1) % cap
+        for j in range(4):
+            if abs(LOG[i, L_U + j] - LOG[ip, L_U + j]) > P[P_HALF + j]:
+                jump = True
+    old = 0.0
+    if k >= nwin:
+        old = LOG[(k - nwin) % cap, L_JUMP]
+    LOG[i, L_JUMP] = 1.0 if jump else 0.0
+    S[S_NJUMP] += (1.0 if jump else 0.0) - old
+    if finite == 0.0:
+        return REC_NONFINITE
+    if tilt > P[P_MAXTILT]:
+        return REC_TILT
+    if err > P[P_MAXERR]:
+        return REC_ERROR
+    if S[S_NJUMP] > P[P_MAXJUMPS]:
+        return REC_CHATTER
+    return REC_OK
+
+
+@njit(cache=True)
+def tick_kernel(k, S, P, LOG, consts, u, armed, has_sp, sp_pos, sp_yaw, has_est, p, v, q, saturated, last,
+                deriv):
+    """The in-process shell's tick in one call: tick k's physics (``advance_kernel``), the core's command
+    from tick k (``channels_kernel``), tick k's record (``record_kernel``) and, unless the run ends there
+    (a failed check, a plant failure, ``last``), tick k+1's observation (``observe_kernel``).
+    -> record code + 8 * physics code (both 0: tick k+1 was observed)."""
+    pc = advance_kernel(k, S, P, LOG, consts)
+    channels_kernel(u, armed, S, P)
+    if has_sp:
+        rc = record_kernel(k, S, P, LOG, True, sp_pos[0], sp_pos[1], sp_pos[2], sp_yaw, has_est, p, v, q,
+                           saturated)
+    else:
+        rc = record_kernel(k, S, P, LOG, False, 0.0, 0.0, 0.0, 0.0, has_est, p, v, q, saturated)
+    if rc == REC_OK and pc == 0 and not last:
+        observe_kernel(k + 1, S, P, LOG, consts, deriv)
+    return rc + 8 * pc

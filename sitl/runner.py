@@ -34,7 +34,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from autopilot.actuators import COLL_MAX, COLL_MIN, CYC_MAX, DIFF_MAX
 from autopilot.control.base import Controller, Setpoint
@@ -43,6 +42,7 @@ from autopilot.hil_link import initial_condition
 
 from . import actuators as _act
 from . import model
+from . import plant as PK
 from .actuators import decode_controls
 from .environment import WindField
 from .params import EnvironmentParams, VehicleParams
@@ -82,70 +82,25 @@ def _f32(v) -> float:
 
 
 # the HIL channel encoding (autopilot.actuators.encode_controls -> sitl.actuators.decode_controls) fused for
-# the in-process shell: the same float64 operations and the same float32 rounding, so both shells apply
-# bit-identical commands (tests/test_shells.py); the two modules' constants are checked to agree here
+# the in-process shell (``sitl.plant.channels_kernel``): the same float64 operations and the same float32
+# rounding, so both shells apply bit-identical commands (tests/test_shells.py); the two modules' constants are
+# checked to agree here
 assert (COLL_MIN, COLL_MAX, CYC_MAX, DIFF_MAX) == (_act.COLL_MIN, _act.COLL_MAX, _act.CYC_MAX, _act.DIFF_MAX)
 _CH_CENTRE = np.array(_act._CENTRE)
 _CH_HALF = np.array(_act._HALF)
 
-
-@njit(cache=True)
-def _through_channels(u, armed, idle_collective, centre, half, out):
-    if not armed:
-        out[0], out[1], out[2], out[3] = idle_collective, 0.0, 0.0, 0.0
-        return
-    for i in range(4):
-        c = (u[i] - centre[i]) / half[i]
-        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-        c = np.float64(np.float32(c))            # the link's float32 control
-        if not np.isfinite(c):
-            c = 0.0
-        c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-        out[i] = centre[i] + c * half[i]
-
-
-@njit(cache=True)
-def _record_kernel(X, REF, U, JUMP, EST, sp_last, has_sp, s0, s1, s2, s3, i, ip, iold, k, half, has_est,
-                   p, v, q, out):
-    """One tick's log and checks: the setpoint (float32-rounded, or the last one held), the estimate, then
-    out = [finite, tilt, position error]; returns the change of the command-jump count in the window."""
-    if has_sp:
-        sp_last[0], sp_last[1] = np.float64(np.float32(s0)), np.float64(np.float32(s1))
-        sp_last[2], sp_last[3] = np.float64(np.float32(s2)), np.float64(np.float32(s3))
-    for j in range(4):
-        REF[i, j] = sp_last[j]
-    if has_est:
-        for j in range(3):
-            EST[i, j] = p[j]
-            EST[i, 3 + j] = v[j]
-        for j in range(4):
-            EST[i, 6 + j] = q[j]
-    finite = 1.0
-    for j in range(X.shape[1]):
-        if not np.isfinite(X[i, j]):
-            finite = 0.0
-    c = 1.0 - 2.0 * (X[i, 4] * X[i, 4] + X[i, 5] * X[i, 5])
-    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-    out[0] = finite
-    out[1] = np.arccos(c)
-    out[2] = np.sqrt((X[i, 0] - sp_last[0]) ** 2 + (X[i, 1] - sp_last[1]) ** 2 + (X[i, 2] - sp_last[2]) ** 2)
-    jump = False
-    if k > 0:
-        for j in range(4):
-            if abs(U[i, j] - U[ip, j]) > half[j]:
-                jump = True
-    old = 0
-    if iold >= 0:
-        old = 1 if JUMP[iold] else 0
-    JUMP[i] = jump
-    return (1 if jump else 0) - old
-
-
 _NO_EST = np.zeros(4)
+_NO_SP = np.zeros(3)
 
 
 class PlantSide:
-    """Plant + sensors + truth + held command + log + stability checks, stepped once per control tick."""
+    """Plant + sensors + truth + held command + log + stability checks, stepped once per control tick.
+
+    The tick's arithmetic is compiled (``sitl.plant``: ``observe_kernel``, ``advance_kernel``,
+    ``channels_kernel``, ``record_kernel``; ``tick_kernel`` fuses them for the in-process shell) over three
+    preallocated arrays (``_S`` work vector, ``_P`` parameters with the packed wind, ``_LOG`` the flight log);
+    Python is left with the sensors' dispatch, the truth sample, the faults (``sitl.faults``) and the events
+    (the end of the run, a failure's words)."""
 
     def __init__(self, vehicle: VehicleParams, env: EnvironmentParams, seed: int = 0,
                  wind: WindField | None = None, sensors=None, u0=None):
@@ -163,9 +118,7 @@ class PlantSide:
                                            vehicle.collective_max - vehicle.collective_min])
         self.k = -1
         self.stable, self.reason = True, ""      # a run that never started (no autopilot) ended "stable"
-        self._chk = np.zeros(3)
         self._nwin = int(CHATTER_WINDOW_S * CONTROL_RATE)
-        self._w = None
         self.want_truth = True      # False: observe() returns truth None (an in-process core on its estimate)
         self.faults = None          # sitl.faults.FaultInjector or None (no faults: the code paths of before)
 
@@ -178,38 +131,60 @@ class PlantSide:
         self.n_ctrl = None if duration is None else int(round(duration * CONTROL_RATE))
         self.ring = not keep
         cap = self.RING if self.ring else ((self.n_ctrl + 1) if self.n_ctrl is not None else 4096)
-        self._alloc(cap)
-        self.x = np.array(x0, dtype=float)
-        self._bufs = (np.empty_like(self.x), np.empty_like(self.x))
-        self.u_applied = self.u0.copy()
-        self._u_next = np.empty(4)
+        self._P = self._params()
+        S = self._S = np.zeros(PK.S_LEN)
+        self.x = S[PK.S_X:PK.S_X + model.NX]            # views into S: x_k, the command held, the sensors' inputs
+        self.x[:] = np.asarray(x0, dtype=float)
+        self.u_applied = S[PK.S_U:PK.S_U + 4]
+        self.u_applied[:] = self.u0
+        self._xdot = S[PK.S_XDOT:PK.S_XDOT + model.NX]
+        self._aux = S[PK.S_AUX:PK.S_AUX + model.NAUX]
+        self._chk = S[PK.S_CHK:PK.S_CHK + 3]
         _, _, yaw0 = quat_to_euler(self.x[3:7])
-        self.sp_last = np.array([_f32(self.x[0]), _f32(self.x[1]), _f32(self.x[2]), _f32(yaw0)])
+        S[PK.S_SP:PK.S_SP + 4] = (_f32(self.x[0]), _f32(self.x[1]), _f32(self.x[2]), _f32(yaw0))
+        self.sp_last = S[PK.S_SP:PK.S_SP + 4]
+        self._alloc(cap)
         self.on_ground0 = bool(self.x[2] > -self.vehicle.leg_z - 0.05)
         self.stable, self.reason = True, ""
         self.done = False
         self._plant_error = ""
-        self._n_jumps = 0
         self.k = -1
         self.n = 0
         self._wall0 = time.perf_counter()
 
+    def _params(self) -> np.ndarray:
+        atm = self.plant.atmosphere
+        W = self.wind.packed()
+        P = np.zeros(PK.P_LEN0 + len(W))
+        P[PK.P_RHO0], P[PK.P_INVH] = atm._rho0, atm._inv_h
+        P[PK.P_HALF:PK.P_HALF + 4] = self._half_range
+        P[PK.P_CEN:PK.P_CEN + 4] = _CH_CENTRE
+        P[PK.P_CHH:PK.P_CHH + 4] = _CH_HALF
+        P[PK.P_IDLE] = self.idle_collective
+        P[PK.P_DT], P[PK.P_SUB] = self.dt, self.sub
+        P[PK.P_NWIN], P[PK.P_RING] = self._nwin, 1.0 if self.ring else 0.0
+        P[PK.P_MAXTILT], P[PK.P_MAXERR], P[PK.P_MAXJUMPS] = MAX_TILT_STABLE, MAX_ERROR_STABLE, MAX_CHATTER_JUMPS
+        P[PK.P_WIND:] = W
+        return P
+
     def _alloc(self, cap: int) -> None:
-        self.T = np.empty(cap)
-        self.X = np.empty((cap, model.NX))
-        self.REF = np.empty((cap, 4))
-        self.U = np.empty((cap, 4))
-        self.EST = np.full((cap, 10), np.nan)
-        self.SAT = np.zeros(cap, dtype=bool)
-        self.W = np.empty((cap, 3))
-        self.JUMP = np.zeros(cap, dtype=bool)
+        LOG = self._LOG = np.zeros((cap, PK.L_LEN))
+        LOG[:, PK.L_EST:PK.L_EST + 10] = np.nan
+        self._cap = cap
 
     def _grow(self) -> None:
-        old = (self.T, self.X, self.REF, self.U, self.EST, self.SAT, self.W, self.JUMP)
-        self._alloc(2 * len(self.T))
-        for new, o in zip((self.T, self.X, self.REF, self.U, self.EST, self.SAT, self.W, self.JUMP), old,
-                          strict=True):
-            new[:len(o)] = o
+        old = self._LOG
+        self._alloc(2 * len(old))
+        self._LOG[:len(old)] = old
+
+    # the log's columns (views; ``finish`` copies them out)
+    T = property(lambda self: self._LOG[:, PK.L_T])
+    X = property(lambda self: self._LOG[:, PK.L_X:PK.L_X + model.NX])
+    REF = property(lambda self: self._LOG[:, PK.L_REF:PK.L_REF + 4])
+    U = property(lambda self: self._LOG[:, PK.L_U:PK.L_U + 4])
+    EST = property(lambda self: self._LOG[:, PK.L_EST:PK.L_EST + 10])
+    W = property(lambda self: self._LOG[:, PK.L_W:PK.L_W + 3])
+    SAT = property(lambda self: self._LOG[:, PK.L_SAT] != 0.0)
 
     @property
     def t_us(self) -> int:
@@ -230,25 +205,21 @@ class PlantSide:
         held from t_k: the pipelined sitl process observes tick k+1 before command k has arrived)."""
         self.k += 1
         k = self.k
-        if self.ring:
-            i = k % self.RING
-        else:
-            i = k
-            if k >= len(self.T):
-                self._grow()
-        self.i = i
-        t_us = k * CONTROL_PERIOD_US
-        t = k * (self.sub * self.dt)
-        x = self.x
-        self.T[i] = t
-        self.X[i] = x
-        self._w = w = self.plant.wind_at(t, x)     # the wind at (t_k, x_k): logged, sensed, and the first
-        self.W[i] = w                               # physics step's
-        self.n = min(k + 1, len(self.T)) if self.ring else k + 1
+        if not self.ring and k >= self._cap:
+            self._grow()
         faults = self.faults
         if faults is not None:
-            faults.before_tick(k, self.plant, x)        # rotor sag, servo faults (sitl.faults)
-        samples = self.sensors.sample(k, t_us, x, self.plant, w) if self.sensors is not None else ()
+            faults.before_tick(k, self.plant, self.x)   # rotor sag, servo faults (sitl.faults)
+        self.i = PK.observe_kernel(k, self._S, self._P, self._LOG, self.plant.consts, self.sensors is not None)
+        return self._observed(k)
+
+    def _observed(self, k: int):
+        """Tick k's samples and truth, once ``observe_kernel`` has logged it."""
+        self.n = min(k + 1, self._cap) if self.ring else k + 1
+        t_us = k * CONTROL_PERIOD_US
+        x = self.x
+        samples = self.sensors.sample_from(k, t_us, x, self._xdot, self._aux) if self.sensors is not None else ()
+        faults = self.faults
         if faults is not None:
             samples = faults.apply_samples(k, samples)
         return t_us, samples, (truth_sample(t_us, x) if self.want_truth else None)
@@ -256,37 +227,49 @@ class PlantSide:
     def advance(self) -> None:
         """Physics x_k -> x_{k+1} with the command held since t_k.  A plant failure ends the run after tick k
         is recorded (``record`` reports it).  Logs the command held over [t_k, t_{k+1})."""
-        u = self.u_applied
-        self.U[self.i] = u
         if self._plant_error:
+            self.U[self.i] = self.u_applied
             return
+        if self.faults is not None and self.faults.actuators_active:
+            self._advance_with_servo_faults()
+            return
+        code = PK.advance_kernel(self.k, self._S, self._P, self._LOG, self.plant.consts)
+        if code:
+            self._plant_failure(code)
+
+    def _plant_failure(self, code: int) -> None:
+        tj = self.k * (self.sub * self.dt) + ((code - 1) // 2) * self.dt
+        self._plant_error = (f"rotor inflow did not converge at t = {tj:.4f} s" if code % 2 else
+                             f"plant state became non-finite at t = {tj:.4f} s")
+
+    def _advance_with_servo_faults(self) -> None:
+        """``advance`` step by step in Python, with the servo faults applied after each physics step."""
+        u = self.u_applied.copy()
+        self.U[self.i] = u
         dt = self.dt
         t = self.k * (self.sub * dt)
-        x = self.x
+        x = self.x.copy()
         plant = self.plant
-        consts, aux, bufs = plant.consts, plant._aux, self._bufs
-        w = self._w
-        servo_faults = self.faults is not None and self.faults.actuators_active
+        aux = np.empty(model.NAUX)
+        w = self._S[PK.S_W:PK.S_W + 3].copy()
         for j in range(self.sub):      # Plant.step, with the wind at t_k already evaluated by observe()
             tj = t + j * dt
             if j:
                 w = plant.wind_at(tj, x)
-            xnew = bufs[j % 2]
-            if model.rk4_step(x, u, w, plant.density(x), dt, consts, xnew, aux) != 0.0:
+            xnew = np.empty(model.NX)
+            if model.rk4_step(x, u, w, plant.density(x), dt, plant.consts, xnew, aux) != 0.0:
                 self._plant_error = f"rotor inflow did not converge at t = {tj:.4f} s"
                 return
             if not math.isfinite(xnew[0] + xnew[2] + xnew[7] + xnew[10] + xnew[13]):
                 self._plant_error = f"plant state became non-finite at t = {tj:.4f} s"
                 return
-            if servo_faults:
-                self.faults.after_substep(x, xnew, dt)
+            self.faults.after_substep(x, xnew, dt)
             x = xnew
-        self.x = x.copy()
+        self.x[:] = x
 
     def command(self, controls, armed: bool) -> None:
         """The core's command from tick k (16 HIL controls, armed flag): it acts from t_{k+1}."""
-        decode_controls(controls, armed, self.idle_collective, self._u_next)
-        self.u_applied, self._u_next = self._u_next, self.u_applied
+        decode_controls(controls, armed, self.idle_collective, self.u_applied)
 
     def inject(self, unit: int, ftype: int, instance: int, tick: int) -> str:
         """A MAV_CMD_INJECT_FAILURE (FAILURE_UNIT, FAILURE_TYPE, instance) applied from control tick ``tick``
@@ -300,8 +283,7 @@ class PlantSide:
     def command_u(self, u, armed: bool) -> None:
         """``command`` for the in-process shell: the core's u (rad) through the HIL channel encoding and
         decoding in one kernel (bit for bit what the link delivers)."""
-        _through_channels(u, armed, self.idle_collective, _CH_CENTRE, _CH_HALF, self._u_next)
-        self.u_applied, self._u_next = self._u_next, self.u_applied
+        PK.channels_kernel(u, armed, self._S, self._P)
 
     def record(self, setpoint, est=None, saturated: bool = False, tick: int | None = None) -> bool:
         """What the core flew at tick ``tick`` (default: the last observed one): ``setpoint`` (n, e, d, yaw) or
@@ -310,9 +292,6 @@ class PlantSide:
         last tick), and then drops any tick observed after it (the sitl process observes tick k+1 before tick
         k's command arrives)."""
         k = self.k if tick is None else tick
-        cap = len(self.T)
-        i = k % cap if self.ring else k
-        nwin = self._nwin
         if setpoint is None:
             has_sp, s0 = False, (0.0, 0.0, 0.0, 0.0)
         else:
@@ -321,51 +300,92 @@ class PlantSide:
             has_est, e = False, (_NO_EST, _NO_EST, _NO_EST)
         else:
             has_est, e = True, est
-        chk = self._chk
-        self._n_jumps += _record_kernel(self.X, self.REF, self.U, self.JUMP, self.EST, self.sp_last, has_sp,
-                                        float(s0[0]), float(s0[1]), float(s0[2]), float(s0[3]), i, (k - 1) % cap,
-                                        (k - nwin) % cap if k >= nwin else -1, k, self._half_range, has_est,
-                                        e[0], e[1], e[2], chk)
-        self.SAT[i] = saturated
-        if self.stable:
-            self._check(k, i, chk)
+        code = PK.record_kernel(k, self._S, self._P, self._LOG, has_sp, float(s0[0]), float(s0[1]),
+                                float(s0[2]), float(s0[3]), has_est, e[0], e[1], e[2], bool(saturated))
+        return self._recorded(k, code)
+
+    def _recorded(self, k: int, code: int) -> bool:
+        if self.stable and (code or self._plant_error):
+            self._check(k, code)
         if not self.stable or (self.n_ctrl is not None and k >= self.n_ctrl):
             self.done = True
             self.forget_after(k)     # a tick observed ahead
         return not self.done
 
-    def _check(self, k: int, i: int, chk) -> None:
-        t = self.T[i]
-        if chk[0] == 0.0:
+    def _check(self, k: int, code: int) -> None:
+        i = k % self._cap if self.ring else k
+        t = self._LOG[i, PK.L_T]
+        chk = self._chk
+        if code == PK.REC_NONFINITE:
             self.stable, self.reason = False, f"non-finite state at t = {t:.2f} s"
-        elif chk[1] > MAX_TILT_STABLE:
+        elif code == PK.REC_TILT:
             self.stable, self.reason = False, f"tilt {math.degrees(chk[1]):.0f} deg at t = {t:.2f} s (diverged)"
-        elif chk[2] > MAX_ERROR_STABLE:
+        elif code == PK.REC_ERROR:
             self.stable, self.reason = False, f"position error {chk[2]:.0f} m at t = {t:.2f} s (diverged)"
-        elif self._n_jumps > MAX_CHATTER_JUMPS:
+        elif code == PK.REC_CHATTER:
+            n_jumps = int(self._S[PK.S_NJUMP])
             self.stable, self.reason = False, (
-                f"limit cycle: {self._n_jumps} actuator commands jumped by over half their range in the "
+                f"limit cycle: {n_jumps} actuator commands jumped by over half their range in the "
                 f"{CHATTER_WINDOW_S:g} s before t = {t:.2f} s (saturated oscillation)")
         elif self._plant_error:
             self.stable, self.reason = False, self._plant_error
+
+    def tick(self, u, armed: bool, sp, st, saturated: bool):
+        """The in-process shell's tick k after the core's step: ``advance``, ``command_u`` (u, armed),
+        ``record`` (``sp`` a ``Setpoint`` or None, ``st`` the estimate as a ``VehicleState`` or None) and, unless
+        the run ends there, ``observe`` of tick k+1, in one compiled call when no fault is set.  -> tick
+        k+1's (t_us, samples, truth), or None once the run has ended."""
+        k = self.k
+        if self.faults is not None or self._plant_error:
+            self.advance()
+            self.command_u(u, armed)
+            if not self.record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
+                               None if st is None else (st.position, st.velocity, st.quaternion), saturated):
+                return None
+            return self.observe()
+        if not self.ring and k + 1 >= self._cap:
+            self._grow()
+        last = self.n_ctrl is not None and k >= self.n_ctrl
+        if sp is None:
+            has_sp, pos, yaw = False, _NO_SP, 0.0
+        else:
+            has_sp, pos, yaw = True, sp.position, float(sp.yaw)
+        if st is None:
+            code = PK.tick_kernel(k, self._S, self._P, self._LOG, self.plant.consts, u, armed, has_sp, pos, yaw,
+                                  False, _NO_EST, _NO_EST, _NO_EST, saturated, last, self.sensors is not None)
+        else:
+            code = PK.tick_kernel(k, self._S, self._P, self._LOG, self.plant.consts, u, armed, has_sp, pos, yaw,
+                                  True, st.position, st.velocity, st.quaternion, saturated, last,
+                                  self.sensors is not None)
+        if code:
+            if code >= 8:
+                self._plant_failure(code >> 3)
+            if not self._recorded(k, code & 7):
+                return None
+        elif last:
+            self._recorded(k, 0)
+            return None
+        self.k = k + 1
+        self.i = k + 1 if not self.ring else (k + 1) % self._cap
+        return self._observed(k + 1)
 
     def forget_after(self, k: int) -> None:
         """Drop the ticks observed after tick ``k`` (the last recorded one): the log ends at tick k."""
         if k < self.k:
             self.k = k
-            cap = len(self.T)
+            cap = self._cap
             self.n = max(0, min(k + 1, cap) if self.ring else k + 1)
 
     def finish(self) -> FlightLog:
         """The flight log (with ``keep=False``: only the last ticks, oldest first)."""
         n = self.n
+        LOG = self._LOG
         if self.ring and self.k + 1 > self.RING:
-            order = np.roll(np.arange(self.RING), -((self.k + 1) % self.RING))
-            for name in ("T", "X", "REF", "U", "SAT", "W", "EST"):
-                setattr(self, name, getattr(self, name)[order])
-        return FlightLog(t=self.T[:n].copy(), state=self.X[:n].copy(), ref=self.REF[:n].copy(),
-                         u=self.U[:n].copy(), saturated=self.SAT[:n].copy(), wind=self.W[:n].copy(),
-                         est=self.EST[:n].copy(), stable=self.stable, reason=self.reason,
+            LOG = LOG[np.roll(np.arange(self.RING), -((self.k + 1) % self.RING))]
+        return FlightLog(t=LOG[:n, PK.L_T].copy(), state=LOG[:n, PK.L_X:PK.L_X + model.NX].copy(),
+                         ref=LOG[:n, PK.L_REF:PK.L_REF + 4].copy(), u=LOG[:n, PK.L_U:PK.L_U + 4].copy(),
+                         saturated=LOG[:n, PK.L_SAT] != 0.0, wind=LOG[:n, PK.L_W:PK.L_W + 3].copy(),
+                         est=LOG[:n, PK.L_EST:PK.L_EST + 10].copy(), stable=self.stable, reason=self.reason,
                          wall_time_s=time.perf_counter() - self._wall0)
 
 
@@ -408,24 +428,20 @@ class InProcessRunner:
         side.start(x0, duration)
         if on_ground is None:
             on_ground = side.on_ground0
-        observe, advance, command_u, record, step = side.observe, side.advance, side.command_u, side.record, core.step
+        step = core.step
         side.want_truth = True
-        t_us, samples, truth = observe()
+        t_us, samples, truth = side.observe()
         pos, yaw = initial_condition(truth)
         core.reset(0, pos, yaw, on_ground=on_ground, armed=True)
         side.want_truth = core.feedback == "truth"     # the filter never sees the truth: skip making it
         requests = getattr(core, "fault_requests", None)
-        while True:
-            out = step(t_us, samples, truth)
+        tick = side.tick
+        obs = t_us, samples, truth
+        while obs is not None:
+            out = step(*obs)
             if requests:       # MAV_CMD_INJECT_FAILURE at step k: from tick k + 2, as over the lockstep link
                 _inject_requests(side, requests)
             rec = core.record
-            sp, st, sat = rec.setpoint, rec.state, out.saturated
-            advance()
-            command_u(out.u, out.armed)
-            if not record(None if sp is None else (sp.position[0], sp.position[1], sp.position[2], sp.yaw),
-                          None if st is None else (st.position, st.velocity, st.quaternion),
-                          bool(sat[0] or sat[1] or sat[2] or sat[3])):
-                break
-            t_us, samples, truth = observe()
+            sat = out.saturated
+            obs = tick(out.u, out.armed, rec.setpoint, rec.state, bool(sat[0] or sat[1] or sat[2] or sat[3]))
         return side.finish()

@@ -6,8 +6,10 @@
   HIL command, the log with and without a setpoint) for long enough that every sensor has produced a sample
   (the camera's flow needs two frames and its latency).  Its wind and sensor streams are its own: the
   flight's are untouched, bit for bit.
-- ``inprocess_channels`` (the in-process shell only): the fused HIL channel encoding of ``PlantSide.command_u``
-  and the log with an estimate.
+  The wind's own entry (``WindField.velocity``, what a servo fault's Python physics steps call) once.
+- ``inprocess_channels`` (the in-process shell only): the fused HIL channel encoding of ``PlantSide.command_u``,
+  the log with an estimate, and the in-process shell's one-call tick (``PlantSide.tick``: physics, command,
+  record, next observation) with and without a setpoint and an estimate.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ def _drill_plant_side(ctx: Context) -> None:
         sp = None if k % 2 == 0 else (float(x[0]), float(x[1]), float(x[2]), 0.0)
         if not side.record(sp, tick=k):
             break
+    side.wind.velocity(0.0, x[0:3])
 
 
 @drill("inprocess_channels", "inprocess")
@@ -66,6 +69,17 @@ def _drill_inprocess(ctx: Context) -> None:
         side.advance()
         side.command_u(np.array(side.idle_u), k % 2 == 1)
         side.record((np.float64(x[0]), np.float64(x[1]), np.float64(x[2]), 0.0), est, False)
+    from autopilot.control.base import Setpoint, VehicleState
+
+    side.start(x, 4 / CONTROL_RATE, keep=True)
+    st = VehicleState(position=np.array(x[0:3]), velocity=np.zeros(3), quaternion=np.array(x[3:7]),
+                      rates=np.zeros(3))
+    sp = Setpoint(position=np.array(x[0:3]), yaw=0.0)
+    side.observe()
+    for k in range(4):
+        if side.tick(np.array(side.idle_u), k % 2 == 1, sp if k % 2 else None, st if k % 3 else None,
+                     False) is None:
+            break
 
 
 __all__ = ["ticks_needed"]

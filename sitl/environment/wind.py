@@ -9,6 +9,12 @@ Purity: every component draws all its random numbers once, at construction, from
 the same value whatever was evaluated before, in any order, and the same seed reproduces the same
 field bit for bit.
 
+Evaluation is compiled: ``WindField.packed()`` lays the field out as one float64 array (``pack layout``
+below) and ``wind_kernel`` evaluates it; ``WindField.velocity`` and the plant side's physics kernel
+(``sitl.runner``) call the same code, so the wind logged, sensed and flown are one function.  The
+turbulence sum runs harmonic by harmonic in a fixed order (it was two BLAS matrix-vector products,
+whose summation order depends on the BLAS build and the CPU), the same bits on every machine.
+
 Turbulence model (``DrydenTurbulence``)
 ---------------------------------------
 Dryden spectra (MIL-F-8785C / MIL-HDBK-1797 form), one-sided, in spatial frequency Omega (rad/m)::
@@ -58,11 +64,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 from sitl.params import EnvironmentParams
 
 FT = 0.3048  # m per foot (MIL-HDBK-1797 low-altitude formulas are in feet)
-_dot, _cos = np.dot, np.cos
 
 
 # ----------------------------------------------------------------------------- Dryden spectra
@@ -98,6 +104,85 @@ def low_altitude_ratios(height_m: float) -> tuple[float, float]:
     """
     q = 0.177 + 0.000823 * max(float(height_m), 0.0) / FT
     return q**0.4, q**1.2
+
+
+
+# ----------------------------------------------------------------------------- compiled evaluation
+# pack layout (``WindField.packed``), one float64 array:
+#   [0:3] steady NED air velocity (m/s); [3] gust on (1/0); [4] gust start (s); [5] duration (s);
+#   [6] rise time (s); [7] gust north, [8] gust east (m/s at full amplitude); [9] m = turbulence harmonics
+#   over the three axes (0: none); [10:10+5m] the phase matrix KT (5, m) row-major (phase = [N, E, D, t, 1]
+#   @ KT); [10+5m:10+8m] the amplitude matrix AT (m, 3) row-major (NED velocity = cos(phase) @ AT).
+W_STEADY, W_GUST_ON, W_GUST_START, W_GUST_DUR, W_GUST_RISE, W_GUST_N, W_GUST_E, W_M, W_KT = 0, 3, 4, 5, 6, 7, 8, 9, 10
+
+
+@njit(cache=True)
+def _gust_shape(s, duration, tr):
+    """``DiscreteGust.shape`` at s = t - start, the same operations."""
+    if s < 0.0 or s >= duration:
+        return 0.0
+    if tr <= 0.0:
+        return 1.0
+    if s < tr:
+        return 0.5 - 0.5 * math.cos(math.pi * s / tr)
+    r = duration - s
+    if r < tr:
+        return 0.5 - 0.5 * math.cos(math.pi * r / tr)
+    return 1.0
+
+
+@njit(cache=True)
+def _turbulence_sum(t, north, east, down, W, out):
+    """The turbulent NED velocity of the packed field ``W`` into out[0:3] (overwritten)."""
+    m = int(W[W_M])
+    o0 = 0.0
+    o1 = 0.0
+    o2 = 0.0
+    k = W_KT
+    a = W_KT + 5 * m
+    for j in range(m):
+        ph = north * W[k + j] + east * W[k + m + j] + down * W[k + 2 * m + j] + t * W[k + 3 * m + j] \
+            + W[k + 4 * m + j]
+        c = math.cos(ph)
+        o0 += c * W[a + 3 * j]
+        o1 += c * W[a + 3 * j + 1]
+        o2 += c * W[a + 3 * j + 2]
+    out[0] = o0
+    out[1] = o1
+    out[2] = o2
+
+
+@njit(cache=True)
+def wind_kernel(t, north, east, down, W, out):
+    """NED air velocity (m/s) of the packed field ``W`` at time t (s) and NED position (m) into out[0:3]:
+    turbulence + steady wind, then the gust (``WindField.velocity``'s order of operations)."""
+    if W[W_M] > 0.0:
+        _turbulence_sum(t, north, east, down, W, out)
+        out[0] += W[0]
+        out[1] += W[1]
+        out[2] += W[2]
+    else:
+        out[0] = W[0]
+        out[1] = W[1]
+        out[2] = W[2]
+    if W[W_GUST_ON] != 0.0:
+        f = _gust_shape(t - W[W_GUST_START], W[W_GUST_DUR], W[W_GUST_RISE])
+        if f != 0.0:
+            out[0] += f * W[W_GUST_N]
+            out[1] += f * W[W_GUST_E]
+
+
+def _pack(steady, gust, turbulence) -> np.ndarray:
+    m = 0 if turbulence is None else turbulence._kt.shape[1]
+    W = np.zeros(W_KT + 8 * m)
+    W[0:3] = steady
+    if gust is not None:
+        W[W_GUST_ON:W_GUST_E + 1] = (1.0, gust.start, gust.duration, gust.rise_time, gust._north, gust._east)
+    W[W_M] = m
+    if m:
+        W[W_KT:W_KT + 5 * m] = turbulence._kt.ravel()
+        W[W_KT + 5 * m:] = turbulence._at.ravel()
+    return W
 
 
 # ----------------------------------------------------------------------------- components
@@ -282,17 +367,21 @@ class DrydenTurbulence:
         self._kt.setflags(write=False)
         self._at.setflags(write=False)
         self.wavenumbers = tuple(omegas)  # along-wind wavenumbers (rad/m) of the u, v, w harmonics
+        self._packed = _pack(np.zeros(3), None, self)     # the turbulence alone, for ``velocity``
+        self._packed.setflags(write=False)
 
     # -- evaluation
     def velocity(self, t: float, pos_ned: Sequence[float]) -> np.ndarray:
         """Turbulent NED air velocity (m/s), shape (3,), at time ``t`` (s) and NED position (m)."""
         north, east, down = pos_ned
-        return _dot(_cos(_dot((north, east, down, t, 1.0), self._kt)), self._at)
+        out = np.empty(3)
+        _turbulence_sum(float(t), float(north), float(east), float(down), self._packed, out)
+        return out
 
     def velocity_batch(self, t_array, pos_array, chunk: int = 4096) -> np.ndarray:
         """Vectorised ``velocity``: times (s) shape (M,), NED positions (m) shape (M, 3) or (3,).
 
-        Returns shape (M, 3).  Equal to ``velocity`` to rounding (BLAS summation order may differ).
+        Returns shape (M, 3).  Equal to ``velocity`` to rounding (numpy/BLAS, another summation order).
         """
         t = _as_times(t_array)
         p = _as_positions(pos_array, t.size)
@@ -351,6 +440,7 @@ class WindField:
         self.gust = gust if gust is not None and gust.speed != 0.0 and gust.duration > 0.0 else None
         self.turbulence = turbulence
         self._v0 = self.steady.vector
+        self._packed = self.packed()
 
     @classmethod
     def from_params(
@@ -393,18 +483,16 @@ class WindField:
             )
         return cls(steady, gust, turb)
 
+    def packed(self) -> np.ndarray:
+        """The field as one float64 array for ``wind_kernel`` (layout: ``W_*`` above), built from the current
+        components (a copy: later changes to the components need a new ``packed()``)."""
+        return _pack(self.steady.vector, self.gust, self.turbulence)
+
     def velocity(self, t: float, pos_ned: Sequence[float]) -> np.ndarray:
         """NED air velocity (m/s), a new array of shape (3,), at time ``t`` (s) and NED position (m)."""
-        turb, gust = self.turbulence, self.gust
-        if turb is None:
-            v = self._v0.copy()
-        else:
-            v = turb.velocity(t, pos_ned) + self._v0
-        if gust is not None:
-            f = gust.shape(t)
-            if f != 0.0:
-                v[0] += f * gust._north
-                v[1] += f * gust._east
+        north, east, down = pos_ned
+        v = np.empty(3)
+        wind_kernel(float(t), float(north), float(east), float(down), self._packed, v)
         return v
 
     def velocity_batch(self, t_array, pos_array) -> np.ndarray:
