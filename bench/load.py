@@ -30,6 +30,8 @@ Figures, per vehicle and in all:
   launcher's output);
 - crosstalk: the sysids each client heard (only its own vehicle's is a pass), the waypoints it saw reached
   (exactly its own mission's);
+- CPU: the vehicle's two processes' CPU seconds per simulated second (``cpu_per_sim_s``; the sum over the
+  vehicles is the number of cores real time needs, whatever else runs);
 - machine load: the 1-min load average before, during (at the end of the missions) and after, the cores.
 
 Exit status 0 when every vehicle's mission was flown without link loss or crosstalk, 1 otherwise, 2 on a bad
@@ -438,7 +440,7 @@ def _judge(v: dict, speedup: float) -> dict:
         rec = {}
     r["record"] = {k: rec.get(k) for k in ("paced", "periods", "missed_periods", "overruns", "max_late_ms",
                                            "max_late_at_s", "late_ms_hist", "slips", "slipped_s", "ticks",
-                                           "sim_time_s", "rtf")}
+                                           "sim_time_s", "rtf", "cpu_s")}
     r["tail"] = err.strip().splitlines()[-3:]
     ap_line = [ln for ln in err.splitlines() if ln.startswith("autopilot: ") and "); link {" in ln]
     try:         # the autopilot's own step on the wall clock (hil_link: tick arrival to answer)
@@ -446,6 +448,9 @@ def _judge(v: dict, speedup: float) -> dict:
     except ValueError:
         ap = {}
     r["autopilot"] = {k: ap.get(k) for k in ("ticks", "cpu_s", "step_max_ms", "steps_over_period")}
+    sim = rec.get("sim_time_s") or 0.0
+    # CPU of the vehicle's two processes per simulated second (the cost of real time, whatever the load)
+    r["cpu_per_sim_s"] = ((rec.get("cpu_s") or 0.0) + (ap.get("cpu_s") or 0.0)) / sim if sim > 0 else None
     if v["client"] == "mars-gcs":
         text = (d / "client.out").read_text(errors="replace").strip()
         try:
@@ -529,7 +534,8 @@ def figures_text(res: dict) -> str:
                      f"slips {rec.get('slips') or 0} ({rec.get('slipped_s') or 0.0:.2f} s) "
                      f"mission_missed {v['mission_missed_periods']} mission_max_late_ms "
                      f"{v['mission_max_late_ms']:.1f} gcs_link_lost {v['gcs_link_lost']} "
-                     f"hil_link_lost {v['hil_link_lost']} rtf {rec.get('rtf') or 0:.2f} autopilot_steps_over_period "
+                     f"hil_link_lost {v['hil_link_lost']} rtf {rec.get('rtf') or 0:.2f} cpu_per_sim_s "
+                     f"{v.get('cpu_per_sim_s') or 0.0:.3f} autopilot_steps_over_period "
                      f"{v['autopilot'].get('steps_over_period')} step_max_ms "
                      f"{v['autopilot'].get('step_max_ms') or 0.0:.1f}{rate}{lat_s}")
     lines.append(f"load_vehicles {len(res['vehicles'])} speedup {res['speedup']:g} ok "
@@ -539,6 +545,10 @@ def figures_text(res: dict) -> str:
                  f"({100.0 * tot_missed / tot_periods if tot_periods else 0:.2f} %) max_late_ms {worst:.1f}")
     if lats:
         lines.append("load_latency_ms " + " ; ".join(f"p50 {x['p50']:.1f} p95 {x['p95']:.1f}" for x in lats))
+    cps = [v["cpu_per_sim_s"] for v in res["vehicles"] if v.get("cpu_per_sim_s")]
+    if cps:
+        lines.append(f"load_cpu_cores_needed_at_speedup_1 {sum(cps):.2f} (sum over the vehicles of their two processes' "
+                     f"CPU s per simulated s; the machine has {res['cpus']})")
     lines.append(f"load_link_losses gcs {sum(v['gcs_link_lost'] for v in res['vehicles'])} "
                  f"hil {sum(bool(v['hil_link_lost']) for v in res['vehicles'])}")
     return "\n".join(lines)
