@@ -61,6 +61,9 @@ def test_trusting_the_stamps_oscillates(flights):
           f"({before:.3f} before)")
     tc = f.statuses[-1].time_checks
     assert not tc.enabled and not tc.fault and tc.failures == 0          # nothing noticed it
+    # it oscillates but keeps flying, as Ingenuity did on its stability margin (the whole 74 s flight: max tilt
+    # 12.9 deg, lands as planned)
+    assert f.figures["stable"] and f.log.t[-1] == pytest.approx(T_END)
     assert f.landing_from_s is None
     assert after > 3.0 * before, (after, before)
     # tilt excursion beyond the manoeuvre's: measured 11.8 deg against 9.0 before the fault (the filter made
