@@ -143,11 +143,11 @@ def test_inject_failure_denied_unless_sim_fault_en():
     assert core.fault_requests == [(7, 1, 0), (102, 2, 3)]
 
 
-def test_sim_fault_en_is_a_vehicle_parameter_default_off():
-    from autopilot.params import vehicle_param_store
+def test_sim_fault_en_is_a_gcs_parameter_default_off():
+    from autopilot.gcs.settings import GcsParams
 
-    store = vehicle_param_store()
-    assert "SIM_FAULT_EN" in store and store.get("SIM_FAULT_EN") == 0.0
+    f = GcsParams.__dataclass_fields__["fault_en"]
+    assert f.metadata["mav_name"] == "SIM_FAULT_EN" and f.default == 0 and GcsParams().fault_en == 0
 
 
 # ====================================================================== flights
@@ -262,6 +262,33 @@ def test_gyro_stuck_flagged_within_0_15_s_and_landing_commanded():
     assert not f.log.stable and "tilt" in f.log.reason
 
 
+def test_gyro_bias_jump_flagged_and_relearnt_in_flight():
+    """A 0.05 rad/s (2.9 deg/s) roll-gyro bias step: three refused frames in a row reopen the IMU-bias
+    variances (``imu_bias``), the filter learns the new bias from the flow and the vehicle flies on."""
+    f = flight("gyro_bias", ["imu_gyro_bias_jump@8:0.05"], duration=13.0)
+    t = f.sc.first("Sensor fault: imu_bias")
+    assert t is not None and 0.0 < t - T_FAULT <= 0.5
+    assert landing_at(f) is None and f.log.stable
+    xn, _ = f.core.estimator.filter_state
+    assert abs(xn[10] - 0.05) < 0.01                 # the bias learnt (the turn-on bias is ~1e-3)
+    assert np.max(np.hypot(f.log.state[:, 0], f.log.state[:, 1])) < 0.3
+
+
+@pytest.mark.slow
+def test_accel_bias_jump_flagged_and_relearnt_in_flight():
+    """0.3 m/s^2 on x (8 % of Mars g): flagged, the biases reopened, flown on.  (In hover an x accelerometer bias
+    and a pitch error look alike: the estimate takes the bias with a tilt error and overshoots, 0.63 m/s^2 at
+    14 s; measured: 0.45 m off, tilt 3.5 deg.  0.5 m/s^2 at 2 m trips the camera time check's imu_mismatch first
+    (0.33 s): the camera is dropped and the landing on dead reckoning is lost.)"""
+    f = flight("accel_bias", ["imu_accel_bias_jump@8:0.3"], duration=14.0)
+    t = f.sc.first("Sensor fault: imu_bias")
+    assert t is not None and 0.0 < t - T_FAULT <= 1.0
+    assert landing_at(f) is None and f.log.stable
+    xn, _ = f.core.estimator.filter_state
+    assert xn[13] > 0.15                                                # the jump taken into the bias
+    assert np.max(np.hypot(f.log.state[:, 0], f.log.state[:, 1])) < 0.7 and f.tilt[f.after(T_FAULT)].max() < 6.0
+
+
 @pytest.mark.slow
 def test_rotor_sag_and_stuck_cyclic_servo_are_absorbed():
     f = flight("rotor_sag", ["rotor_sag@8:0.05"], duration=12.0)
@@ -289,3 +316,29 @@ def test_run_time_inject_failure_is_the_same_flight_as_the_fault_list():
     g = fly([f"camera_frozen@{(k + 2) / 500!r}"], duration=9.0)
     assert np.array_equal(f.log.state, g.log.state)
     assert f.sc.first("Sensor fault: camera_frozen") is not None
+
+
+# ====================================================================== over the lockstep link (pymavlink, UDP)
+@pytest.mark.slow        # two processes' start-up (~20 s) and a take-off; the fast representative is the run-time test above
+def test_inject_failure_over_mavlink_denied_then_lands(tmp_path):
+    from e2e_helpers import Gcs, Sitl, mav
+
+    with Sitl(tmp_path, speedup=1.0, feedback="ekf", log=False) as sitl, Gcs(sitl.port) as g:
+        g.connect(120)
+        ack = g.command(mav.MAV_CMD_INJECT_FAILURE, 7, 1, 0)              # distance sensor OFF
+        assert ack is not None and ack.result == mav.MAV_RESULT_DENIED     # SIM_FAULT_EN 0
+        assert g.param_set("SIM_FAULT_EN", 1) == 1.0
+        g.wait(lambda: g.arm() is not None and g.armed, 60, "armed")
+        ack = g.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 2.0)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        g.wait(lambda: -g.ned[2] > 1.8, 60, "2 m")
+        ack = g.command(mav.MAV_CMD_INJECT_FAILURE, 7, 2, 0)              # distance sensor STUCK
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        t0 = g.t_sim
+        g.wait(lambda: any("Sensor fault: range_stuck" in t for t in g.texts()), 30, "range_stuck")
+        # (STATUSTEXT carries 50 characters: longer texts arrive in pieces)
+        g.wait(lambda: any("Failsafe: estimator unhealthy (range_stuck)" in t for t in g.texts()), 30,
+               "the estimator failsafe")
+        g.wait(lambda: any("Landed: touchdown detected" in t for t in g.texts()), 60, "the touchdown")
+        g.wait(lambda: not g.armed, 10, "disarmed")
+        assert g.t_sim - t0 < 20.0

@@ -41,7 +41,18 @@ from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from . import kernels as K
 from .aiding import Measurement, flow, leveling, stationary, tilt
 from .aiding import range as rng
-from .health import CRITICAL, SOURCES, EstimatorStatus, ImuStatus, SensorMonitor, SourceCounters
+from .health import (
+    BIAS_OPEN_ACC_SD,
+    BIAS_OPEN_GYRO_SD,
+    BIAS_OPEN_N,
+    BIAS_OPEN_TILT_SD,
+    CRITICAL,
+    SOURCES,
+    EstimatorStatus,
+    ImuStatus,
+    SensorMonitor,
+    SourceCounters,
+)
 from .params import EkfParams
 from .timecheck import CameraTimeCheck
 
@@ -634,9 +645,28 @@ class NavFilter:
                        m.innovation, sf)
         if not ratio <= 1.0:
             src.reject(ratio)
+            if src.consecutive == BIAS_OPEN_N and not self._ground_at(t_mid) and not self._mon.gyro_fault(self._t_now):
+                self._open_biases(int(t_mid))      # a bias jump? let the flow re-learn the biases (health.py)
             return
         self._update(m)
         src.accept(int(t_mid), ratio)
+
+    def _open_biases(self, t_us: int) -> None:
+        """Flow refused ``BIAS_OPEN_N`` times in a row in flight: the usual cause is an IMU bias that moved
+        more than its variance allows (the tilt follows a gyro bias, the velocity an accelerometer bias), so
+        the roll/pitch gyro biases (not yaw: the heading is unaided, the flow would move it), the accelerometer
+        biases and the tilt get their variance back (decorrelated, as EKF2 resets states) and the next frames
+        correct them; flagged ``imu_bias`` (``SensorMonitor``)."""
+        P = self._ekf.P
+        for idx, sd in ((range(6, 8), BIAS_OPEN_TILT_SD), (range(9, 11), BIAS_OPEN_GYRO_SD),
+                        (range(12, 15), BIAS_OPEN_ACC_SD)):
+            for i in idx:
+                P[i, :] = 0.0
+                P[:, i] = 0.0
+                P[i, i] = sd * sd
+        self._mon.bias_opened(t_us)
+        if self._rec is not None:
+            self._rec.resets.append((float(t_us), 1, 3))
 
     def _consistency(self, s: FlowSample, m: Measurement, sf: np.ndarray, th0: np.ndarray, t0: float,
                      t1: float) -> np.ndarray:

@@ -98,8 +98,8 @@ class SourceCounters:
 
 # ---------------------------------------------------------------- sensor-fault monitor
 GYRO_FULL_SCALE = 2000.0 * 3.141592653589793 / 180.0   # rad/s: the BMI-160's range (a reading there is clipped)
-GYRO_STUCK_N = 50          # identical 3-axis gyro readings in a row (0.1 s at 500 Hz): stuck (noise repeats
-                           # all three 16-bit axes 50 times with a probability below 1e-30)
+GYRO_STUCK_N = 50          # identical 3-axis gyro readings in a row while the accelerometer's change (0.1 s at
+                           # 500 Hz), in flight: stuck (noise repeats three 16-bit axes 50 times with p < 1e-30)
 IMU_GAP_WINDOW_US = 200_000
 IMU_GAP_MAX = 10           # samples missing in the window (10 % at 500 Hz): IMU dropping samples
 RANGE_STUCK_N = 25         # identical rangefinder readings in a row in flight (0.5 s at 50 Hz; noise 2.5 cm, 1 cm steps)
@@ -110,6 +110,11 @@ CAMERA_LOST_US = 300_000   # no camera sample for this long in flight (frames ev
 IMU_SILENT_US = 20_000     # another sensor's sample this long after the last IMU sample: IMU samples dropped
 HOLD_US = 300_000          # a flag stays up this long after its last evidence (a short burst: flagged, announced,
                            # cleared before the estimator failsafe's 1 s)
+BIAS_OPEN_N = 3            # flow refused this many times in a row in flight: the IMU biases' variance reopened
+BIAS_OPEN_GYRO_SD = 0.03   # rad/s (a bias jump of 1.7 deg/s is learnt in a few seconds)
+BIAS_OPEN_ACC_SD = 0.3     # m/s^2 (EKF_ACC_B_I_SD)
+BIAS_OPEN_TILT_SD = 0.03   # rad: the tilt the moved gyro bias has already put into the attitude (below EKF_TILT_SD_MAX)
+IN_FLIGHT = frozenset({"gyro_stuck", "range_stuck", "range_rejects", "camera_lost", "imu_bias"})   # judged in the air
 CRITICAL = frozenset({"gyro_stuck", "gyro_saturated", "imu_dropped", "range_stuck", "camera_frozen", "camera_lost"})
 
 
@@ -119,7 +124,7 @@ class SensorMonitor:
     keeps from the filter (a saturated gyro axis holds its last good value; stuck ranges, frozen frames are
     refused).  Simulation time only (the samples' stamps)."""
 
-    __slots__ = ("dt_us", "last_imu_us", "gaps", "missing", "g_last", "g_good", "same_g", "until", "r_last",
+    __slots__ = ("dt_us", "last_imu_us", "gaps", "missing", "g_last", "a_last", "g_good", "same_g", "until", "r_last",
                  "same_r", "rej_hist", "zero_flow", "last_flow_us", "counts")
 
     def __init__(self, imu_dt_s: float) -> None:
@@ -128,6 +133,7 @@ class SensorMonitor:
         self.gaps: list[tuple[int, int]] = []       # (t_us, samples missing before it)
         self.missing = 0
         self.g_last = None
+        self.a_last = None
         self.g_good = (0.0, 0.0, 0.0)
         self.same_g = 0
         self.until: dict[str, int] = {}            # flag -> t_us it holds until
@@ -157,12 +163,14 @@ class SensorMonitor:
             self._raise("imu_dropped", t)
         self.last_imu_us = t
         if g == self.g_last:
-            self.same_g += 1
-            if self.same_g >= GYRO_STUCK_N:
-                self._raise("gyro_stuck", t)
+            if s.accel != self.a_last:        # the gyro repeats while the accelerometer does not: stuck
+                self.same_g += 1
+                if self.same_g >= GYRO_STUCK_N:
+                    self._raise("gyro_stuck", t)
         else:
             self.same_g = 0
             self.g_last = g
+        self.a_last = s.accel
         lim = 0.999 * GYRO_FULL_SCALE
         if abs(g[0]) >= lim or abs(g[1]) >= lim or abs(g[2]) >= lim:
             self._raise("gyro_saturated", t)
@@ -203,6 +211,15 @@ class SensorMonitor:
             self.zero_flow = 0
         return True
 
+    def gyro_fault(self, t_us: int) -> bool:
+        """A stuck or saturated gyro is flagged (then refused frames are not a bias jump)."""
+        u = self.until
+        return t_us <= u.get("gyro_stuck", -1) or t_us <= u.get("gyro_saturated", -1)
+
+    def bias_opened(self, t_us: int) -> None:
+        self.counts["bias_opened"] = self.counts.get("bias_opened", 0) + 1
+        self.until["imu_bias"] = t_us + 2 * HOLD_US
+
     def flags(self, t_us: int, flying: bool, camera: bool, range_rejects: int) -> tuple[str, ...]:
         """The sensor faults flagged at ``t_us`` (``flying``: in the air; ``camera``: camera samples in use;
         ``range_rejects``: the rangefinder's gate rejects so far)."""
@@ -215,4 +232,4 @@ class SensorMonitor:
             self._raise("range_rejects", t_us)
         if flying and camera and self.last_flow_us >= 0 and t_us - self.last_flow_us > CAMERA_LOST_US:
             self._raise("camera_lost", t_us)
-        return tuple(sorted(f for f, u in self.until.items() if t_us <= u))
+        return tuple(sorted(f for f, u in self.until.items() if t_us <= u and (flying or f not in IN_FLIGHT)))

@@ -22,7 +22,7 @@ Schema of the saved ``.npz`` (``FilterRecord.save``; ``load_record`` reads it ba
   ``fu_nis`` (y^T S^-1 y with S = H P H^T + R before the update), ``fu_innov`` (n, 6) and ``fu_sd`` (n, 6:
   sqrt of the diagonal of S), NaN beyond ``fu_dim``.
 - Resets: ``rs_t_us``, ``rs_src`` (source index), ``rs_kind`` (0 height to the rangefinder, 1 velocity to
-  rest on the ground, 2 velocity and height after a lockout).
+  rest on the ground, 2 velocity and height after a lockout, 3 IMU-bias variances reopened after refused frames).
 - Optional (``save(extra=...)``; ``sitl.scenarios run`` writes them): ``truth_t`` (n,) s and ``truth_state``
   (n, 13: position NED, quaternion, body velocity, body rates of the centre of mass) at the control steps,
   one per ``output`` row.

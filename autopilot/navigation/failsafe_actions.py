@@ -14,13 +14,21 @@ from .params import FsAction
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE = 2, 4, 5
 
 
+IMMEDIATE_FAULTS = ("gyro_stuck", "gyro_saturated")   # no attitude sensing left: FS_EKF_ACTION at once, no 1 s wait
+
+
 def announce_sensor_faults(nav) -> None:
     """STATUSTEXT once per sensor fault the filter's monitor flags (``estimation.health.SensorMonitor``), and
-    when it clears; the critical ones are also estimator reasons, which the estimator failsafe acts on."""
+    when it clears; the critical ones are also estimator reasons, which the estimator failsafe acts on (a gyro
+    fault at once: ``IMMEDIATE_FAULTS``)."""
     now = set(getattr(nav, "sensor_faults", ()))
     seen = nav.__dict__.setdefault("_faults_said", set())
     for f in sorted(now - seen):
         nav._say(f"Sensor fault: {f}", SEV_WARNING)
+        if f in IMMEDIATE_FAULTS and "ekf" not in nav.fs.fired:
+            nav.fs.fired.add("ekf")           # the estimator failsafe, now (it clears when the filter is healthy)
+            nav.fs.active = f"estimator unhealthy ({f})"
+            act(nav, "ekf", f"estimator unhealthy ({f})", FsAction(int(nav.params.fs_ekf_action)))
     for f in sorted(seen - now):
         nav._say(f"Sensor fault cleared: {f}", SEV_NOTICE)
     nav._faults_said = now
