@@ -507,21 +507,21 @@ class NavFilter:
         # equations) runs in numba on them in place: filterpy's generic update() took ~0.7 ms a call in a
         # flight (callbacks, np.dot on small arrays, scipy inv with argument checks, eye(n) each call,
         # copies of x, P and z stored); see kernels.joseph_update and tests/test_estimation_update.py.
+        # (one kernel: kernels.update_inject = joseph_update, inject, the error state x back to zero)
         ekf = self._ekf
-        x = ekf.x                     # zero: the error state before each update
-        K.joseph_update(x, ekf.P, m.H, m.R, m.innovation)
-        K.inject(self._xn, x, ekf.P)
-        x[:] = 0.0
+        K.update_inject(self._xn, ekf.x, ekf.P, m.H, m.R, m.innovation)
 
     def _fuse(self, src: SourceCounters, m: Measurement | None, gate: float, t_us: float) -> bool:
         if m is None:
             src.invalid += 1
             return False
-        ratio, sd = self._gate(m, gate)
+        y = m.innovation
+        sd = np.empty(len(y))
+        rec = self._rec
+        ratio, nis = K.assess(self._ekf.P, m.H, m.R, y, gate, sd, rec is not None)   # gate (+ NIS: record)
         ok = ratio <= 1.0
-        if self._rec is not None:
-            self._rec.fusion(t_us, self._src_idx[id(src)], int(ok), ratio,
-                             K.innovation_nis(self._ekf.P, m.H, m.R, m.innovation), m.innovation, sd)
+        if rec is not None:
+            rec.fusion(t_us, self._src_idx[id(src)], int(ok), ratio, nis, y, sd)
         if not ok:
             src.reject(ratio)
             return False

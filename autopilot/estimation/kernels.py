@@ -491,3 +491,22 @@ def filter_step(dbuf, dmeta, t_lim_us, d, xn, kc, noise, F, Q, P, T):
     predict(xn, d, kc, noise, F, Q)
     propagate_covariance(P, F, Q, T)
     return True
+
+
+@njit(cache=True)
+def assess(P, H, R, y, gate, sdiag, want_nis):
+    """A measurement's gate test and, for the flight record (``want_nis``), its NIS, in one call:
+    (``gate_ratio``, ``innovation_nis`` or NaN); sqrt(S_ii) into ``sdiag``.  Reads only."""
+    ratio = gate_ratio(P, H, R, y, gate, sdiag)
+    nis = innovation_nis(P, H, R, y) if want_nis else math.nan
+    return ratio, nis
+
+
+@njit(cache=True)
+def update_inject(xn, x, P, H, R, y):
+    """The whole update of an accepted measurement in one call: ``joseph_update`` on the error state x (zero
+    before) and P, ``inject`` into the nominal state xn with the covariance reset, x back to zero."""
+    joseph_update(x, P, H, R, y)
+    inject(xn, x, P)
+    for i in range(x.shape[0]):
+        x[i] = 0.0
