@@ -2,7 +2,7 @@
 asking every stream at its maximum, optional busy processes; prints the figures.
 
     python bench/load.py [--vehicles 4] [--speedup 1] [--busy 2] [--instance 0] [--mission square|short]
-                         [--clients pymavlink-max,mars-gcs,pymavlink,mars-gcs] [--json]
+                         [--clients pymavlink-max,mars-gcs,pymavlink,mars-gcs] [--rt-priority N] [--json]
 
 Vehicle k is ``mars-sitl --instance N+k --speedup X --log DIR`` (simulator tcp:4560+N+k, telemetry
 udp:14550+10(N+k), sysid 1+N+k: the documented numbering, N = 0 by default) and is flown by its own client
@@ -12,8 +12,10 @@ message the endpoint streams at its fastest: SET_MESSAGE_INTERVAL 1 us for each,
 65 535 Hz; then GET_MESSAGE_INTERVAL reads what is in force), or ``mars-gcs`` (``mars-gcs fly FILE --json --log
 ...``).  Each vehicle gets its own mission (the square or a short hop shifted k m east), so a client that saw
 another vehicle's mission would report the wrong waypoints.  ``--busy B`` first starts B ``python -c "while
-True: pass"`` children (one per core: "no false link loss on a loaded machine"), stopped by their pids at the
-end.
+True: pass"`` children (one per core: "no false link loss on a loaded machine"; ordinary processes even when the
+bench runs under ``chrt -f``), stopped by their pids at the end.  ``--rt-priority N`` starts each ``mars-sitl``
+as ``chrt -f N mars-sitl ...`` would (SCHED_FIFO, inherited by its two processes; needs CAP_SYS_NICE): the
+clients and the busy loops stay ordinary processes.
 
 Figures, per vehicle and in all:
 - ``missed_periods`` / ``periods`` and ``max_late_ms`` from the simulator's record (``DIR/sitl.json``; the
@@ -265,6 +267,13 @@ class PyClient:
 
 
 # ====================================================================== the orchestra
+def _fifo(priority: int):
+    """preexec_fn: SCHED_FIFO at ``priority`` for this child (what ``chrt -f PRIORITY`` does; CAP_SYS_NICE)."""
+    def apply() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    return apply
+
+
 def _popen(args, log: Path, **kw) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1", MAVLINK20="1")
     f = open(log, "wb")          # noqa: SIM115 - closed with the process (the child holds its own copy)
@@ -304,6 +313,16 @@ def _stop(procs, steps=((signal.SIGINT, 30.0), (signal.SIGTERM, 5.0), (signal.SI
             os.killpg(p.pid, signal.SIGKILL)
         except OSError:
             pass
+
+
+def _ordinary() -> None:
+    """A busy loop is an ordinary process (SCHED_OTHER, nice 0) even when the bench runs under ``chrt``/``nice``:
+    the load it stands for is someone else's work."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _pct(xs, q: float):
@@ -346,8 +365,9 @@ def _tlog_view(path: Path) -> dict:
 
 
 def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int = 0, workdir: Path | None = None,
-             mission: str = "square", timeout_s: float = 600.0, feedback: str = "ekf") -> dict:
-    """Fly one vehicle per instance at once, each by its client; -> the figures (``figures_text``)."""
+             mission: str = "square", timeout_s: float = 600.0, feedback: str = "ekf", rt_priority: int = 0) -> dict:
+    """Fly one vehicle per instance at once, each by its client; -> the figures (``figures_text``).
+    ``rt_priority`` > 0 starts each ``mars-sitl`` (and so its two processes) as ``chrt -f RT_PRIORITY`` would."""
     clients = list(clients or ["pymavlink-max", "mars-gcs", "pymavlink", "mars-gcs"])
     tmp = None
     if workdir is None:
@@ -355,13 +375,13 @@ def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int
         workdir = Path(tmp.name)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    out = {"vehicles": [], "speedup": speedup, "cpus": os.cpu_count(), "mission": mission,
+    out = {"vehicles": [], "speedup": speedup, "cpus": os.cpu_count(), "mission": mission, "rt_priority": rt_priority,
            "load_before": os.getloadavg()[0]}
     busy_procs, sitls, procs = [], [], []
     try:
         for _ in range(busy):
             busy_procs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True,
-                                               stdin=subprocess.DEVNULL))
+                                               stdin=subprocess.DEVNULL, preexec_fn=_ordinary))
         vs = []
         for k, inst in enumerate(instances):
             tcp, udp, sysid = instance_ports(inst)
@@ -374,7 +394,8 @@ def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int
                  "max_rate": kind == "pymavlink-max", "dir": d}
             v["sitl"] = _popen([sys.executable, "-m", "sitl.launch", "--speedup", repr(float(speedup)), "--instance",
                                 str(inst), "--out", f"udp:127.0.0.1:{udp}", "--feedback", feedback, "--log",
-                                str(d / "log")], d / "mars-sitl.err")
+                                str(d / "log")], d / "mars-sitl.err",
+                               **({"preexec_fn": _fifo(rt_priority)} if rt_priority > 0 else {}))
             sitls.append(v["sitl"])
             vs.append(v)
         t_ready = time.monotonic()
@@ -512,7 +533,8 @@ def _judge(v: dict, speedup: float) -> dict:
 
 def figures_text(res: dict) -> str:
     lines = [f"load_machine cpus {res['cpus']} loadavg_1min before {res['load_before']:.2f} during "
-             f"{res.get('load_during', float('nan')):.2f} after {res['load_after']:.2f} busy {res['busy']['started']}"]
+             f"{res.get('load_during', float('nan')):.2f} after {res['load_after']:.2f} busy {res['busy']['started']} "
+             f"vehicles_rt_priority {res.get('rt_priority', 0) or 'none (SCHED_OTHER)'}"]
     tot_missed = tot_periods = 0
     worst = 0.0
     lats = []
@@ -567,13 +589,16 @@ def main(argv=None) -> int:
     ap.add_argument("--clients", default="pymavlink-max,mars-gcs,pymavlink,mars-gcs")
     ap.add_argument("--feedback", default="ekf", choices=("ekf", "truth"))
     ap.add_argument("--timeout", type=float, default=600.0, help="wall s per mission")
+    ap.add_argument("--rt-priority", type=int, default=0, help="start each mars-sitl under SCHED_FIFO at this "
+                    "priority (as chrt -f N mars-sitl ...; needs CAP_SYS_NICE); 0: ordinary scheduling")
     ap.add_argument("--json", action="store_true", help="the figures as one JSON line at the end")
     args = ap.parse_args(argv)
     clients = args.clients.split(",")
     if not 1 <= args.vehicles <= 16 or not 0 <= args.instance <= 254 - args.vehicles or args.speedup < 0 \
-            or args.busy < 0 or any(c not in CLIENTS for c in clients):
+            or args.busy < 0 or any(c not in CLIENTS for c in clients) or not 0 <= args.rt_priority <= 99 \
+            or (args.rt_priority and args.speedup == 0):
         print("error: bench/load.py: --vehicles 1..16, --instance 0..(254 - vehicles), --speedup >= 0, --busy >= 0, "
-              f"--clients from {', '.join(CLIENTS)}", file=sys.stderr)
+              f"--clients from {', '.join(CLIENTS)}, --rt-priority 0..99 (not with --speedup 0)", file=sys.stderr)
         return 2
     from sitl.launch import port_free
 
@@ -583,7 +608,15 @@ def main(argv=None) -> int:
         print(f"error: bench/load.py: instances {busy} are in use (their simulator port is taken): --instance",
               file=sys.stderr)
         return 2
-    res = run_load(insts, args.speedup, clients, args.busy, None, args.mission, args.timeout, args.feedback)
+    if args.rt_priority:
+        try:
+            _fifo(args.rt_priority)()          # can we?  (this process: it only waits on its children)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError as exc:
+            print(f"error: bench/load.py: --rt-priority needs CAP_SYS_NICE ({exc.strerror})", file=sys.stderr)
+            return 2
+    res = run_load(insts, args.speedup, clients, args.busy, None, args.mission, args.timeout, args.feedback,
+                   args.rt_priority)
     print(figures_text(res), flush=True)
     if args.json:
         print(json.dumps(res, default=str))
