@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import logging
 import math
+import select
 import time
 from collections.abc import Callable
 from typing import Any
@@ -97,6 +98,19 @@ _SETTINGS_FIELDS = {f: GcsParams.__dataclass_fields__[f] for f in GcsParams.__da
 SYSID_PARAM = _SETTINGS_FIELDS["sysid"].metadata["mav_name"]
 
 
+
+def _readiness(sock):
+    """``poll(0)`` of an epoll watching ``sock`` for input (level-triggered), or None where there is no epoll.
+    ``service`` runs every control step (500 Hz of simulation time, several kHz of wall time at --speedup 0)
+    and the link is idle in almost all of them: asking epoll (~0.7 us) is cheaper than the receive generator's
+    recvfrom failing with EAGAIN (~3 us: a system call and an exception)."""
+    try:
+        ep = select.epoll()
+        ep.register(sock.fileno(), select.EPOLLIN)
+    except (AttributeError, OSError, ValueError):
+        return None
+    return ep.poll
+
 class GcsEndpoint:
     def __init__(self, nav: VehicleCommands, params: ParamStore, out: str = "udp:127.0.0.1:14550",
                  sysid: int | None = None, compid: int = 1, home: Home | None = None,
@@ -111,6 +125,7 @@ class GcsEndpoint:
         self.home = home if home is not None else nav_home if isinstance(nav_home, Home) else Home(*JEZERO_HOME)
         self.link = UdpLink(out, self.sysid, self.compid, wall_clock)
         self.mav = self.link.mav
+        self._rx_poll = _readiness(self.link.sock)
         self.signing = signing if signing is not None else Signing(None)
         self.signing.prepare_outgoing(self.mav)
         self.refused = {"unsigned": 0, "forged": 0, "replayed": 0, "not_gcs_sysid": 0}
@@ -202,8 +217,9 @@ class GcsEndpoint:
         self.t_us = t_us
         if self.signing.enabled:
             self.signing.prepare_outgoing(self.mav)
-        for msg, sender in self.link.receive():
-            self._dispatch(msg, sender)
+        if self._rx_poll is None or self._rx_poll(0):     # the idle link costs one epoll check a step
+            for msg, sender in self.link.receive():
+                self._dispatch(msg, sender)
         if t_us >= self.schedule.next_due:
             self._streams(t_us)
         if self.wall_clock() - self._hb_wall >= HEARTBEAT_WALL_S:
@@ -221,6 +237,8 @@ class GcsEndpoint:
 
     def close(self) -> None:
         self.link.close()
+        if self._rx_poll is not None:
+            self._rx_poll.__self__.close()
 
     def stats(self) -> dict:
         """Counters of the GCS link: every datagram received is a message used, or counted as bad, unknown,
