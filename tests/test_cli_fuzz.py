@@ -317,3 +317,53 @@ def test_gap_of_a_badly_scaled_model_prints_no_numpy_warnings(tmp_path, capsys, 
         assert len(err.strip().splitlines()) == 1 and err.startswith("error:"), err
     else:
         assert rc == 0 and err == "", err
+
+
+# ---------------------------------------------------------------- Ctrl-C: a terminal signals the whole process group
+def _ctrl_c(cmd, after_s: float, timeout: float = 60.0):
+    """Start ``python CMD`` as a terminal would (its own process group), Ctrl-C the group after ``after_s``;
+    -> (exit status, stderr)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from proc_helpers import reap_group, stop_process
+
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    p = subprocess.Popen([sys.executable, *cmd], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(after_s)
+        os.killpg(p.pid, signal.SIGINT)
+        _o, err = p.communicate(timeout=timeout)
+        return p.returncode, err
+    finally:
+        stop_process(p, ((signal.SIGKILL, 5.0),))
+        reap_group(p.pid, grace_s=0.0)
+
+
+def test_ctrl_c_in_a_command_without_a_handler_of_its_own_is_one_line():
+    """Ctrl-C during a scenario flight (a command with no KeyboardInterrupt handling of its own): one line naming
+    the program, exit by SIGINT, no traceback (before: Python's traceback of wherever the flight was)."""
+    rc, err = _ctrl_c(["-m", "sitl.scenarios", "run", "complex-gust", "--controller", "nonlinear", "--json"], 4.0)
+    assert rc in (-signal.SIGINT, 130), (rc, err)
+    assert err.strip().splitlines() == ["sitl.scenarios: interrupted"], err
+
+
+@pytest.mark.parametrize("after_s", [0.4, 1.5])
+def test_ctrl_c_while_mars_sitl_starts_prints_no_traceback(after_s):
+    """Ctrl-C to the launcher's group while it or its children still import numpy/numba (before their own signal
+    handling): at most one line per process, none a traceback (before: a KeyboardInterrupt traceback from the
+    import under way, in the launcher or in each child)."""
+    from sitl.launch import free_instance, release_instance
+
+    inst = free_instance()
+    try:
+        rc, err = _ctrl_c(["-m", "sitl.launch", "--speedup", "0", "--instance", str(inst)], after_s)
+    finally:
+        release_instance(inst)
+    assert rc in (-signal.SIGINT, 130), (rc, err)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Exception ignored" not in err, err
+    interrupted = [line for line in err.splitlines() if "interrupted" in line or "stopping" in line]
+    assert interrupted, err
