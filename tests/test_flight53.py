@@ -186,3 +186,72 @@ def test_the_navigator_acts_on_a_latched_time_check_within_one_status_read(actio
         nav.update(t, _state(-2.0), False)
     assert not any("desync" in x for x in _texts(nav))
     assert math.isfinite(t)
+
+
+class _ArmWhenReady:
+    """Guidance wrapper for a mission on the filter: upload, AUTO, then arm as soon as the navigator's pre-arm
+    checks pass (the filter levels first), then the navigator; the STATUSTEXTs and modes kept."""
+
+    def __init__(self, nav, items):
+        self.nav, self.items = nav, items
+        self.texts: list[tuple[float, str]] = []
+        self.modes: list[tuple[float, Mode]] = []
+        self.armed_at = None
+
+    def update(self, t, est, landed):
+        nav = self.nav
+        if t >= 0.1 and not nav.ex.items:
+            assert nav.set_mission(self.items).code == 0 and nav.set_mode(Mode.AUTO).code == 0
+        if nav.ex.items and self.armed_at is None and t >= 1.0 and nav.arm().code == 0:
+            self.armed_at = t
+        out = nav.update(t, est, landed)
+        self.texts.extend((t, e.text) for e in nav.drain_events() if e.kind == "statustext")
+        if not self.modes or self.modes[-1][1] != nav.mode:
+            self.modes.append((t, nav.mode))
+        return out
+
+
+@pytest.mark.slow
+def test_a_mission_on_the_filter_lands_when_the_camera_desyncs():
+    """The mission path (the autopilot process with a ground station): an AUTO mission 40 m north at
+    2 m/s on the navigation filter, the camera desynced at 20 s; the navigator itself reads the latch with the
+    filter's status and lands (FS_VIS_ACTION), announced, far short of the waypoint."""
+    from autopilot.control.registry import make_controller
+    from autopilot.control.tuning_defaults import default_gains
+    from autopilot.geodesy import JEZERO_HOME, Home
+    from autopilot.hil_link import build_core
+    from sitl import params as P
+    from sitl.plant import Plant
+    from sitl.runner import InProcessRunner
+    from sitl.sensors import SensorParams, SensorSuite
+
+    home = Home(*JEZERO_HOME)
+    v, e = P.preset("ingenuity")
+    plant = Plant(v, e)
+    model = HoverModel.load("ingenuity")
+    core = build_core(model, make_controller("nonlinear", model, default_gains("nonlinear", "ingenuity")), None,
+                      "ekf")
+    nav = Navigator(core, NavParams(), home)
+    lat, lon, _ = home.to_geodetic(40.0, 0.0, -8.0)
+    items = [MissionItem(seq=0, frame=3, command=22, z=8.0),
+             MissionItem(seq=1, frame=3, command=16, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=8.0),
+             MissionItem(seq=2, frame=3, command=21)]
+    g = _ArmWhenReady(nav, items)
+    core.guidance = g
+    sensors = SensorSuite(SensorParams(cam_desync_at_s=20.0), 0, v)
+    log = InProcessRunner(v, e, core, seed=0, sensors=sensors).run(plant.resting_state(), 45.0, on_ground=True)
+    assert log.stable, log.reason
+    tc = core.estimator.status.time_checks
+    assert tc.fault and tc.fault_reason == "imu_mismatch" and 20.0 < tc.fault_t_us * 1e-6 < 28.0
+    said = [(t, x) for t, x in g.texts if "desync" in x]
+    assert said[0][1] == CAUSE and said[0][0] - tc.fault_t_us * 1e-6 <= 0.1 + 1e-9
+    land = [t for t, m in g.modes if m == Mode.LAND]
+    assert land and land[0] == said[0][0]
+    assert not nav.armed and "Landed: touchdown detected, disarming" in [x for _, x in g.texts]
+    x_end = log.state[-1, 0:2]
+    x_det = log.state[int(np.searchsorted(log.t, tc.fault_t_us * 1e-6)), 0:2]
+    print(f"\nmission on the filter: armed {g.armed_at:.2f} s, latched {tc.fault_t_us * 1e-6:.2f} s, LAND "
+          f"{land[0]:.2f} s, landed {float(np.hypot(*(x_end - x_det))):.2f} m from the point of detection at "
+          f"{x_end[0]:.1f} m north (waypoint 40 m)")
+    # braking from 2 m/s at WPNAV_ACCEL_Z (0.5 m/s^2) takes 4 m: measured 4.62 m, at 22.4 m north
+    assert float(np.hypot(*(x_end - x_det))) < 6.0 and x_end[0] < 40.0 - 10.0
