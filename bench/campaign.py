@@ -4,9 +4,10 @@
 warm-up run each (kernels loaded): CPU s per run (user + system of this process), with the load and the
 reference workload (``bench/plant.py``'s plant kernel alone, timed in the same run) beside each figure::
 
-    campaign_cpu_s_per_run truth|ekf <s> (load L on N cores; reference plant_rtf R, cpu x ref <product>)
+    campaign_cpu_s_per_run truth|ekf <s> (load L on N cores; reference plant_cpu_rtf R, cpu x ref <product>)
 
-(``cpu x ref``: CPU s per run times the reference's speed -- about constant across machines and loads; the
+(the reference on this process's CPU time; ``cpu x ref``: CPU s per run times the reference's speed -- about
+constant across machines and loads; the
 target for a filter run is <= 2 CPU-s on the idle machine.)  ``--cpu-runs N`` sets the runs per feedback
 (default 3), ``--cpu-only`` stops there.
 
@@ -64,15 +65,15 @@ def cpu_per_run(feedback: str, runs: int) -> tuple[float, list[float], int]:
 
 
 def cpu_figures(runs: int) -> None:
-    from plant import reference
+    from plant import reference_both
 
-    ref0, load0 = reference(REF_SECONDS), os.getloadavg()[0]
+    ref0, load0 = reference_both(REF_SECONDS)[1], os.getloadavg()[0]
     res = {fb: cpu_per_run(fb, runs) for fb in ("truth", "ekf")}
-    ref = (ref0 + reference(REF_SECONDS)) / 2
+    ref = (ref0 + reference_both(REF_SECONDS)[1]) / 2
     load = max(load0, os.getloadavg()[0])
     for fb, (med, cpus, failed) in res.items():
         print(f"campaign_cpu_s_per_run {fb} {med:.3f} (load {load:.1f} on {os.cpu_count()} cores; reference "
-              f"plant_rtf {ref:.1f}, cpu x ref {med * ref:.1f}; {runs} runs of {CPU_CAMPAIGN.name}: "
+              f"plant_cpu_rtf {ref:.1f}, cpu x ref {med * ref:.1f}; {runs} runs of {CPU_CAMPAIGN.name}: "
               f"{' '.join(f'{c:.2f}' for c in cpus)} s, {failed} failed)", flush=True)
 
 

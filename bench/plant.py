@@ -28,8 +28,9 @@ from sitl.analysis.trim import trim_hover  # noqa: E402
 from sitl.plant import Plant  # noqa: E402
 
 
-def measure(seconds: float = 10.0, rate: int = 1000) -> tuple[float, np.ndarray]:
-    """-> (wall s, final state) of ``seconds`` simulated near hover at ``rate`` Hz (kernels loaded first)."""
+def measure(seconds: float = 10.0, rate: int = 1000) -> tuple[float, np.ndarray, float]:
+    """-> (wall s, final state, CPU s) of ``seconds`` simulated near hover at ``rate`` Hz (kernels loaded
+    first, outside the timing)."""
     v, e = params.load()
     tr = trim_hover(v, e)
     plant = Plant(v, e)
@@ -41,6 +42,7 @@ def measure(seconds: float = 10.0, rate: int = 1000) -> tuple[float, np.ndarray]
     n = int(round(seconds * rate))
     amp = math.radians(0.2)
     u = tr.u.copy()
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for k in range(n):
         t = k * dt
@@ -49,12 +51,19 @@ def measure(seconds: float = 10.0, rate: int = 1000) -> tuple[float, np.ndarray]
         u[2] = tr.u[2] + amp * math.sin(1.3 * t + 0.5) - 0.066 * 2.0 * x[5] - 0.0155 * x[11]
         u[0] = tr.u[0] + 0.043 * (x[2] + 20.0) + 0.06 * x[9]
         x = plant.step(x, u, t, dt, bufs[k % 2])
-    return time.perf_counter() - t0, x
+    return time.perf_counter() - t0, x, time.process_time() - c0
 
 
 def reference(seconds: float = 10.0) -> float:
     """The reference workload's figure: plant_rtf over ``seconds`` simulated."""
     return seconds / measure(seconds)[0]
+
+
+def reference_both(seconds: float = 10.0) -> tuple[float, float]:
+    """-> (plant_rtf on the wall clock, on this process's CPU time) of one reference run: the wall figure goes
+    beside wall figures, the CPU one beside CPU figures (a loaded machine stretches the wall much more)."""
+    wall, _, cpu = measure(seconds)
+    return seconds / wall, seconds / max(cpu, 1e-9)
 
 
 def main() -> None:
@@ -63,7 +72,7 @@ def main() -> None:
     ap.add_argument("--rate", type=int, default=1000)
     args = ap.parse_args()
     load = os.getloadavg()[0]
-    wall, x = measure(args.seconds, args.rate)
+    wall, x, _ = measure(args.seconds, args.rate)
     print(f"simulated {args.seconds:g} s at {args.rate} Hz in {wall:.3f} s wall; final altitude {-x[2]:.2f} m, "
           f"position n {x[0]:.2f} e {x[1]:.2f} m; load {load:.1f} on {os.cpu_count()} cores")
     print(f"plant_rtf {args.seconds / wall:.1f}")

@@ -22,8 +22,9 @@ process).  Both shells fly the same flight bit for bit; the script checks the tw
 
 Machine state beside every figure: the 1-minute load average and a *reference workload* timed in the same run
 (``bench/plant.py``'s plant kernel alone, 10 s simulated: ``reference_plant_rtf``, measured before and after the
-flights, the mean quoted).  Each figure line ends with ``(load L on N cores; reference plant_rtf R, ratio X/R)``:
-the ratio compares runs on other machines or under other loads better than the bare figure.
+flights, the mean quoted; ``reference_plant_cpu_rtf`` the same on this process's CPU time).  Each figure line ends
+with ``(load L on N cores; reference plant_rtf R, ratio X/R)`` (CPU figures: against ``plant_cpu_rtf``): the ratio
+compares runs on other machines or under other loads better than the bare figure.
 
 ``--pin``: the lockstep flights' sitl process pinned to CPU 0 and autopilot process to CPU 1
 (``os.sched_setaffinity``, set from here on the children as they appear), to measure what separate cores do.
@@ -93,15 +94,17 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def note(value: float, ref: float, load: float) -> str:
-    """The machine state printed beside a figure."""
-    return f"(load {load:.1f} on {NCPU} cores; reference plant_rtf {ref:.1f}, ratio {value / ref:.4f})"
+def note(value: float, ref: float, load: float, cpu: bool = False) -> str:
+    """The machine state printed beside a figure (``cpu``: a CPU-time figure, beside the CPU-time reference)."""
+    name = "plant_cpu_rtf" if cpu else "plant_rtf"
+    return f"(load {load:.1f} on {NCPU} cores; reference {name} {ref:.1f}, ratio {value / ref:.4f})"
 
 
-def reference() -> float:
-    from plant import reference as plant_reference
+def reference() -> tuple[float, float]:
+    """(wall, CPU) plant_rtf of the reference workload."""
+    from plant import reference_both
 
-    return plant_reference(REF_SECONDS)
+    return reference_both(REF_SECONDS)
 
 
 # ---------------------------------------------------------------- CPU pinning of the lockstep pair
@@ -305,8 +308,8 @@ def main(argv=None) -> int:
     fly("inprocess", args.seed, 1.0)          # load the compiled kernels once (numba's on-disk cache)
     refs = [reference()]
     loads = [os.getloadavg()[0]]
-    print(f"reference plant_rtf {refs[0]:.1f} (plant kernel alone, {REF_SECONDS:g} s simulated), load "
-          f"{loads[0]:.1f} on {NCPU} cores", flush=True)
+    print(f"reference plant_rtf {refs[0][0]:.1f}, plant_cpu_rtf {refs[0][1]:.1f} (plant kernel alone, "
+          f"{REF_SECONDS:g} s simulated), load {loads[0]:.1f} on {NCPU} cores", flush=True)
     runs: dict[str, list[dict]] = {"inprocess": [], "lockstep": [], "mission": []}
     for i in range(args.repeat):
         for shell in ("inprocess", "lockstep"):
@@ -338,9 +341,11 @@ def main(argv=None) -> int:
               f"{rp['final_z_m']:.3f} m, load {loads[-1]:.1f} on {NCPU} cores", flush=True)
     refs.append(reference())
     loads.append(os.getloadavg()[0])
-    ref = statistics.fmean(refs)
+    ref = statistics.fmean(r[0] for r in refs)
+    ref_cpu = statistics.fmean(r[1] for r in refs)
     load = max(loads)
-    print(f"reference plant_rtf {refs[1]:.1f} after the flights (before {refs[0]:.1f})", flush=True)
+    print(f"reference plant_rtf {refs[1][0]:.1f}, plant_cpu_rtf {refs[1][1]:.1f} after the flights (before "
+          f"{refs[0][0]:.1f}, {refs[0][1]:.1f})", flush=True)
     a, b = runs["inprocess"][0], runs["lockstep"][0]
     if a["rms_error_m"] != b["rms_error_m"] or a["sim_s"] != b["sim_s"]:
         print(f"warning: the shells flew different flights (rms {a['rms_error_m']} vs {b['rms_error_m']})",
@@ -353,15 +358,16 @@ def main(argv=None) -> int:
 
     print(f"load_avg_1min {os.getloadavg()[0]:.1f} (highest seen in the run {load:.1f}) on {NCPU} cores")
     print(f"reference_plant_rtf {ref:.1f}")
+    print(f"reference_plant_cpu_rtf {ref_cpu:.1f}")
     for s in ("inprocess", "lockstep"):
-        print(f"{s}_cpu_rtf {med(s, 'cpu_rtf'):.2f} {note(med(s, 'cpu_rtf'), ref, load)}")
+        print(f"{s}_cpu_rtf {med(s, 'cpu_rtf'):.2f} {note(med(s, 'cpu_rtf'), ref_cpu, load, cpu=True)}")
         print(f"{s}_e2e_s {med(s, 'e2e_s'):.2f}")
     print(f"inprocess_us_per_tick {med('inprocess', 'us_per_tick'):.1f}")
     print(f"lockstep_sitl_us_per_tick {med('lockstep', 'sitl_us_per_tick'):.1f}")
     print(f"lockstep_autopilot_us_per_tick {med('lockstep', 'autopilot_us_per_tick'):.1f}")
     if rp is not None:
         print(f"rotorpy_rtf {rp['rtf']:.2f} {note(rp['rtf'], ref, load)}")
-        print(f"rotorpy_cpu_rtf {rp['cpu_rtf']:.2f}")
+        print(f"rotorpy_cpu_rtf {rp['cpu_rtf']:.2f} {note(rp['cpu_rtf'], ref_cpu, load, cpu=True)}")
     if runs["mission"]:
         print(f"warm_start_s {med('mission', 'start_s'):.2f} (mars-sitl launched to the autopilot connected, "
               f"load {load:.1f} on {NCPU} cores)")
