@@ -131,19 +131,56 @@ def _gust_shape(s, duration, tr):
     return 1.0
 
 
+# cos for the turbulence sum, compiled to vector instructions (libm's cos is a call per harmonic: ~14 ns, twice
+# the cost of this whole loop).  fdlibm's method: x = n pi/2 + r with a three-part Cody-Waite pi/2 (each of
+# the first two parts has 33 significant bits, so n * part is exact for |n| < 2^20, i.e. |x| < 1.6e6 rad),
+# |r| <= pi/4, then fdlibm's sin and cos polynomials and the quadrant's sign.  Error <= 2.3e-16 for |x| <
+# 2e6 rad (checked against numpy's cos, tests/test_environment.py); beyond, it grows like |x| 2^-53, the
+# rounding of the phase itself.  The phases of a flight: |kappa . x| + Omega V t, ~157 rad per second of
+# flight at the default 25 Hz top frequency.
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_INVPIO2 = 6.36619772367581382433e-01
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@njit(cache=True)
+def cos_array(x, out):
+    """out[j] = cos(x[j]) (see above: fdlibm's reduction and polynomials, one vectorisable loop)."""
+    for j in range(x.shape[0]):
+        v = x[j]
+        n = np.floor(v * _INVPIO2 + 0.5)      # (a float: math.floor is an int in numba, wrong for inf)
+        r = ((v - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
+        z = r * r
+        s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+        c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+        q = np.int64(n) & 3
+        c = s if (q & 1) != 0 else c
+        out[j] = -c if ((q + 1) & 2) != 0 else c
+
+
 @njit(cache=True)
 def _turbulence_sum(t, north, east, down, W, out):
-    """The turbulent NED velocity of the packed field ``W`` into out[0:3] (overwritten)."""
+    """The turbulent NED velocity of the packed field ``W`` into out[0:3] (overwritten): the phases, their
+    cosines (``cos_array``), then the amplitude sum harmonic by harmonic."""
     m = int(W[W_M])
+    k = W_KT
+    ph = np.empty(m)
+    cs = np.empty(m)      # (not in place: an aliased output would keep the loop from vectorising)
+    for j in range(m):
+        ph[j] = north * W[k + j] + east * W[k + m + j] + down * W[k + 2 * m + j] + t * W[k + 3 * m + j] \
+            + W[k + 4 * m + j]
+    cos_array(ph, cs)
     o0 = 0.0
     o1 = 0.0
     o2 = 0.0
-    k = W_KT
     a = W_KT + 5 * m
     for j in range(m):
-        ph = north * W[k + j] + east * W[k + m + j] + down * W[k + 2 * m + j] + t * W[k + 3 * m + j] \
-            + W[k + 4 * m + j]
-        c = math.cos(ph)
+        c = cs[j]
         o0 += c * W[a + 3 * j]
         o1 += c * W[a + 3 * j + 1]
         o2 += c * W[a + 3 * j + 2]
