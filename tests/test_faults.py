@@ -300,6 +300,17 @@ def test_rotor_sag_and_stuck_cyclic_servo_are_absorbed():
     assert np.max(np.hypot(g.log.state[:, 0], g.log.state[:, 1])) < 0.5
 
 
+def test_servo_stuck_beyond_authority_lands():
+    """The lower collective servo stuck near its minimum (-4 deg): the yaw channel (differential collective)
+    saturates, the navigator calls control authority lost after 0.5 s of it and lands; a servo stuck within
+    authority never saturates (test_rotor_sag_and_stuck_cyclic_servo_are_absorbed)."""
+    f = flight("servo_coll", ["servo_stuck@8:servo=4,pos=-0.07"], duration=15.0)
+    t = f.sc.first("Failsafe: control authority lost")
+    assert t is not None and 0.5 <= t - T_FAULT <= 1.2
+    assert landing_at(f) == t and f.sc.first("Landed") is not None
+    assert f.log.stable and f.tilt[f.after(T_FAULT)].max() < 45.0
+
+
 def test_run_time_inject_failure_is_the_same_flight_as_the_fault_list():
     """MAV_CMD_INJECT_FAILURE (camera STUCK) through the command handler at step k acts from tick k + 2: the
     flight is the fault list's with camera_frozen at t_k + 4 ms, bit for bit."""

@@ -645,8 +645,11 @@ class NavFilter:
                        m.innovation, sf)
         if not ratio <= 1.0:
             src.reject(ratio)
-            if src.consecutive == BIAS_OPEN_N and not self._ground_at(t_mid) and not self._mon.gyro_fault(self._t_now):
-                self._open_biases(int(t_mid))      # a bias jump? let the flow re-learn the biases (health.py)
+            if (src.consecutive == BIAS_OPEN_N and self._tc.enabled and not self._ground_at(t_mid)
+                    and self._mon.may_open_biases(int(t_mid))):
+                # a bias jump? (with the camera time checks on, refused frames are not a timing fault: those
+                # latch there) let the flow re-learn the biases (health.py)
+                self._open_biases(int(t_mid))
             return
         self._update(m)
         src.accept(int(t_mid), ratio)

@@ -111,6 +111,7 @@ IMU_SILENT_US = 20_000     # another sensor's sample this long after the last IM
 HOLD_US = 300_000          # a flag stays up this long after its last evidence (a short burst: flagged, announced,
                            # cleared before the estimator failsafe's 1 s)
 BIAS_OPEN_N = 3            # flow refused this many times in a row in flight: the IMU biases' variance reopened
+BIAS_OPEN_HOLDOFF_US = 30_000_000   # at most once per 30 s
 BIAS_OPEN_GYRO_SD = 0.03   # rad/s (a bias jump of 1.7 deg/s is learnt in a few seconds)
 BIAS_OPEN_ACC_SD = 0.3     # m/s^2 (EKF_ACC_B_I_SD)
 BIAS_OPEN_TILT_SD = 0.03   # rad: the tilt the moved gyro bias has already put into the attitude (below EKF_TILT_SD_MAX)
@@ -211,13 +212,18 @@ class SensorMonitor:
             self.zero_flow = 0
         return True
 
-    def gyro_fault(self, t_us: int) -> bool:
-        """A stuck or saturated gyro is flagged (then refused frames are not a bias jump)."""
+    def may_open_biases(self, t_us: int) -> bool:
+        """Refused frames may reopen the IMU-bias variances: no gyro fault flagged (then they are not a bias
+        jump) and none reopened in the last BIAS_OPEN_HOLDOFF_US (a fault the biases cannot explain -- wrong
+        stamps, Flight 6 with the time checks off -- must not have its phantom corrections fed again and again)."""
         u = self.until
-        return t_us <= u.get("gyro_stuck", -1) or t_us <= u.get("gyro_saturated", -1)
+        if t_us <= u.get("gyro_stuck", -1) or t_us <= u.get("gyro_saturated", -1):
+            return False
+        return t_us - self.counts.get("bias_opened_us", -BIAS_OPEN_HOLDOFF_US) >= BIAS_OPEN_HOLDOFF_US
 
     def bias_opened(self, t_us: int) -> None:
         self.counts["bias_opened"] = self.counts.get("bias_opened", 0) + 1
+        self.counts["bias_opened_us"] = t_us
         self.until["imu_bias"] = t_us + 2 * HOLD_US
 
     def flags(self, t_us: int, flying: bool, camera: bool, range_rejects: int) -> tuple[str, ...]:

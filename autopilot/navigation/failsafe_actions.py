@@ -34,8 +34,37 @@ def announce_sensor_faults(nav) -> None:
     nav._faults_said = now
 
 
+AUTHORITY_SAT_S = 0.5    # s of an allocation channel held at its limit in flight: control authority lost (land);
+                         # nominal flights (gust, large steps, missions) never saturate; a servo stuck within
+                         # authority (10-20 deg of lean) never does; one stuck at the edge does from ~0.2 s on
+
+
+def check_authority(nav) -> None:
+    """Control authority lost (a servo stuck beyond what the others can trim, a rotor too weak): an
+    allocation channel saturated for AUTHORITY_SAT_S in flight -> announce and land (once per flight)."""
+    cmd = getattr(getattr(getattr(nav, "core", None), "record", None), "command", None)
+    d = nav.__dict__
+    if not nav.flying:
+        nav.fs.fired.discard("authority")
+        d["_sat_since"] = None
+        return
+    if cmd is None or not bool(cmd.saturated.any()):
+        d["_sat_since"] = None
+        return
+    since = d.get("_sat_since")
+    if since is None:
+        d["_sat_since"] = nav.t
+    elif nav.t - since >= AUTHORITY_SAT_S and "authority" not in nav.fs.fired:
+        names = [n for n, s in zip(("thrust", "roll", "pitch", "yaw"), cmd.saturated, strict=False) if s]
+        cause = f"control authority lost ({', '.join(names)} saturated {AUTHORITY_SAT_S:g} s)"
+        nav.fs.fired.add("authority")
+        nav.fs.active = cause
+        act(nav, "authority", cause, FsAction.LAND)
+
+
 def check_failsafes(nav) -> None:
     announce_sensor_faults(nav)
+    check_authority(nav)
     for ev in nav.fs.check(nav.t, nav.params, nav.battery.remaining_pct(), nav._ekf_healthy,
                            nav._ekf_reasons, nav.flying, nav._est_p, nav.ex.fence):
         if isinstance(ev, Trigger):
