@@ -24,8 +24,10 @@ No flight logic here: the loop that steps the core is ``autopilot.__main__``.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
+import sys
 import threading
 import time
 from typing import NamedTuple
@@ -34,6 +36,26 @@ from . import mavlink_hil as M
 from .inputs import Sample, TruthSample
 
 TRUTH_REQUESTS = ("stream", "once", "none")
+RT_PRIORITY_ENV = "MARS_SITL_RT_PRIORITY"     # mars-sitl --rt-priority N hands N to both processes in this variable
+
+
+def apply_rt_priority(who: str, out=None) -> int:
+    """``mars-sitl --rt-priority N``: this process runs under SCHED_FIFO at priority N from now on (called once its
+    warm-up is done, so compiling never runs at real-time priority).  The launcher checked the permission and
+    passes N in ``MARS_SITL_RT_PRIORITY``; without it nothing changes.  -> N, or 0 (not asked, or refused: said
+    in one line, the flight goes on with ordinary scheduling)."""
+    text = os.environ.get(RT_PRIORITY_ENV, "")
+    if not text:
+        return 0
+    out = out or sys.stderr
+    try:
+        n = int(text)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(n))
+    except (ValueError, OSError, AttributeError) as exc:
+        print(f"{who}: real-time priority {text!r} not applied ({exc}): ordinary scheduling", file=out, flush=True)
+        return 0
+    print(f"{who}: SCHED_FIFO priority {n} from the link on (--rt-priority)", file=out, flush=True)
+    return n
 
 
 class LinkError(RuntimeError):
@@ -128,6 +150,7 @@ class HilLink:
 
     # ---- connection
     def connect(self) -> None:
+        apply_rt_priority("autopilot")      # mars-sitl --rt-priority: from the link on (the warm-up is done)
         deadline = time.monotonic() + self.connect_timeout_s
         last = None
         while True:
@@ -323,5 +346,5 @@ class HilLink:
             self.steps_over_period += 1
 
 
-__all__ = ["TRUTH_REQUESTS", "HilLink", "LinkError", "LinkLost", "Sample", "Tick", "build_core",
+__all__ = ["RT_PRIORITY_ENV", "TRUTH_REQUESTS", "HilLink", "apply_rt_priority", "LinkError", "LinkLost", "Sample", "Tick", "build_core",
            "initial_condition"]

@@ -13,8 +13,8 @@ message the endpoint streams at its fastest: SET_MESSAGE_INTERVAL 1 us for each,
 ...``).  Each vehicle gets its own mission (the square or a short hop shifted k m east), so a client that saw
 another vehicle's mission would report the wrong waypoints.  ``--busy B`` first starts B ``python -c "while
 True: pass"`` children (one per core: "no false link loss on a loaded machine"; ordinary processes even when the
-bench runs under ``chrt -f``), stopped by their pids at the end.  ``--rt-priority N`` starts each ``mars-sitl``
-as ``chrt -f N mars-sitl ...`` would (SCHED_FIFO, inherited by its two processes; needs CAP_SYS_NICE): the
+bench runs under ``chrt -f``), stopped by their pids at the end.  ``--rt-priority N`` runs each vehicle as
+``mars-sitl --rt-priority N`` (its two processes under SCHED_FIFO once warmed up; needs CAP_SYS_NICE): the
 clients and the busy loops stay ordinary processes.
 
 Figures, per vehicle and in all:
@@ -48,6 +48,7 @@ import json
 import math
 import os
 import signal
+import socket
 import statistics
 import subprocess
 import sys
@@ -113,6 +114,10 @@ class PyClient:
 
         self.mav = mavutil.mavlink
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        try:       # room for ~4 s of the max-rate stream while this ordinary process waits for a core
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        except OSError:
+            pass
         self.mission, self.max_rate, self.timeout, self.res = mission, max_rate, timeout, res
         self.sysids: set[int] = set()
         self.target = 0
@@ -241,7 +246,8 @@ class PyClient:
                    reached=[[s, round(errs[s], 3)] for s in sorted(errs)], planned=sorted(targets),
                    targets={str(s): list(v) for s, v in targets.items()}, window_s=[t_arm, t_end],
                    sysids_seen=sorted(self.sysids), gcs_link_lost=sum("GCS link lost" in t for t in self.texts),
-                   statustext=self.texts[-10:], counts=self.counts, stamps=self.stamps, sysid=self.target)
+                   statustext=self.texts[-10:], counts=self.counts, stamps=self.stamps, sysid=self.target,
+                   packets_lost=int(self.conn.mav_loss))
 
     def upload(self, rows) -> None:
         mav = self.mav
@@ -267,13 +273,6 @@ class PyClient:
 
 
 # ====================================================================== the orchestra
-def _fifo(priority: int):
-    """preexec_fn: SCHED_FIFO at ``priority`` for this child (what ``chrt -f PRIORITY`` does; CAP_SYS_NICE)."""
-    def apply() -> None:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    return apply
-
-
 def _popen(args, log: Path, **kw) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1", MAVLINK20="1")
     f = open(log, "wb")          # noqa: SIM115 - closed with the process (the child holds its own copy)
@@ -367,7 +366,7 @@ def _tlog_view(path: Path) -> dict:
 def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int = 0, workdir: Path | None = None,
              mission: str = "square", timeout_s: float = 600.0, feedback: str = "ekf", rt_priority: int = 0) -> dict:
     """Fly one vehicle per instance at once, each by its client; -> the figures (``figures_text``).
-    ``rt_priority`` > 0 starts each ``mars-sitl`` (and so its two processes) as ``chrt -f RT_PRIORITY`` would."""
+    ``rt_priority`` > 0: ``mars-sitl --rt-priority RT_PRIORITY`` (its two processes under SCHED_FIFO once warmed up)."""
     clients = list(clients or ["pymavlink-max", "mars-gcs", "pymavlink", "mars-gcs"])
     tmp = None
     if workdir is None:
@@ -394,8 +393,8 @@ def run_load(instances: list[int], speedup: float = 1.0, clients=None, busy: int
                  "max_rate": kind == "pymavlink-max", "dir": d}
             v["sitl"] = _popen([sys.executable, "-m", "sitl.launch", "--speedup", repr(float(speedup)), "--instance",
                                 str(inst), "--out", f"udp:127.0.0.1:{udp}", "--feedback", feedback, "--log",
-                                str(d / "log")], d / "mars-sitl.err",
-                               **({"preexec_fn": _fifo(rt_priority)} if rt_priority > 0 else {}))
+                                str(d / "log"), *(["--rt-priority", str(rt_priority)] if rt_priority else [])],
+                               d / "mars-sitl.err")
             sitls.append(v["sitl"])
             vs.append(v)
         t_ready = time.monotonic()
@@ -524,6 +523,7 @@ def _judge(v: dict, speedup: float) -> dict:
             gaps = [b - a for a, b in zip(att[len(att) // 4:], att[len(att) // 4 + 1:], strict=False)]
             r["attitude_sim_hz"] = 1000.0 / statistics.median(gaps)
         r["messages_received"] = sum((c.get("counts") or {}).values())
+        r["packets_lost"] = c.get("packets_lost")     # MAVLink sequence gaps the client saw (UDP drops at the client)
     r["window_s"] = window
     wm, wl = _window_missed(rec, window)
     r["mission_missed_periods"], r["mission_max_late_ms"] = wm, wl
@@ -550,6 +550,8 @@ def figures_text(res: dict) -> str:
         lat_s = (f" latency_ms p50 {lat['p50']:.1f} p95 {lat['p95']:.1f} max {lat['max']:.1f} (n {lat['n']})"
                  if lat.get("n") else "")
         rate = f" attitude_sim_hz {v['attitude_sim_hz']:.1f}" if "attitude_sim_hz" in v else ""
+        if v.get("packets_lost") is not None:
+            rate += f" client_packets_lost {v['packets_lost']}"
         lines.append(f"load_vehicle instance {v['instance']} sysid {v['sysid']} client {v['client']} ok {v['ok']} "
                      f"waypoints {len(v['reached'])}/{len(v['planned'])} sysids_seen {v['sysids_seen']} "
                      f"missed_periods {missed}/{periods} max_late_ms {rec.get('max_late_ms') or 0.0:.1f} "
@@ -589,8 +591,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clients", default="pymavlink-max,mars-gcs,pymavlink,mars-gcs")
     ap.add_argument("--feedback", default="ekf", choices=("ekf", "truth"))
     ap.add_argument("--timeout", type=float, default=600.0, help="wall s per mission")
-    ap.add_argument("--rt-priority", type=int, default=0, help="start each mars-sitl under SCHED_FIFO at this "
-                    "priority (as chrt -f N mars-sitl ...; needs CAP_SYS_NICE); 0: ordinary scheduling")
+    ap.add_argument("--rt-priority", type=int, default=0, help="mars-sitl --rt-priority N for every vehicle "
+                    "(SCHED_FIFO once warmed up; needs CAP_SYS_NICE); 0: ordinary scheduling")
+    ap.add_argument("--keep", default=None, metavar="DIR", help="keep every vehicle's logs and records in DIR")
     ap.add_argument("--json", action="store_true", help="the figures as one JSON line at the end")
     args = ap.parse_args(argv)
     clients = args.clients.split(",")
@@ -609,14 +612,14 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     if args.rt_priority:
-        try:
-            _fifo(args.rt_priority)()          # can we?  (this process: it only waits on its children)
+        try:               # can we?  (tried on this process and undone; mars-sitl checks again)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except OSError as exc:
             print(f"error: bench/load.py: --rt-priority needs CAP_SYS_NICE ({exc.strerror})", file=sys.stderr)
             return 2
-    res = run_load(insts, args.speedup, clients, args.busy, None, args.mission, args.timeout, args.feedback,
-                   args.rt_priority)
+    res = run_load(insts, args.speedup, clients, args.busy, Path(args.keep) if args.keep else None, args.mission,
+                   args.timeout, args.feedback, args.rt_priority)
     print(figures_text(res), flush=True)
     if args.json:
         print(json.dumps(res, default=str))

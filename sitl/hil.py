@@ -71,6 +71,7 @@ import numpy as np
 from autopilot import mavlink_hil as M
 from autopilot.core import CONTROL_PERIOD_US
 from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
+from autopilot.hil_link import apply_rt_priority
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from autopilot.warmup import finish, report
 
@@ -614,6 +615,7 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         t0 = time.perf_counter()
         warm = warm_up(cfg)      # while the autopilot warms up its own; it connects once both are done
         report(warm, "sitl", out, total_s=time.perf_counter() - t0)
+        apply_rt_priority("sitl", out)      # mars-sitl --rt-priority: from the link on, not while compiling
         link.accept()
         if cfg.log_dir:
             d = Path(cfg.log_dir)

@@ -305,10 +305,30 @@ def build_parser() -> ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, help="stop after this many simulated s (None: "
                     "run until interrupted or the autopilot exits)")
     ap.add_argument("--link-timeout", type=float, default=5.0, help="wall s of peer silence = link lost")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="both processes under SCHED_FIFO at priority N once warmed up (real time on a busy machine; "
+                         "needs CAP_SYS_NICE; not with --speedup 0); 0: ordinary scheduling")
     ap.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S,
                     help="wall s each process waits for the other at start-up, after compiling its kernels "
                          "(a cold numba cache on a loaded machine takes minutes)")
     return ap
+
+
+def _check_rt_priority(n: int, speedup: float) -> None:
+    """--rt-priority N: 1..99, paced runs only (a flight as fast as possible at real-time priority would take
+    the cores from everything else), and permitted (tried on this process, then undone); the children get N in
+    ``MARS_SITL_RT_PRIORITY`` and switch after their warm-up (``autopilot.hil_link.apply_rt_priority``)."""
+    from autopilot.hil_link import RT_PRIORITY_ENV
+
+    if not 1 <= n <= 99 or speedup <= 0:
+        raise P.ParamError(f"--rt-priority must be 1..99 with --speedup > 0, got {n} at --speedup {speedup:g}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(n))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        raise P.ParamError(f"--rt-priority needs CAP_SYS_NICE (root, or setcap cap_sys_nice on the python binary): "
+                           f"{getattr(exc, 'strerror', None) or exc}") from None
+    os.environ[RT_PRIORITY_ENV] = str(n)
 
 
 def main(argv=None) -> int:
@@ -328,6 +348,8 @@ def main(argv=None) -> int:
             raise P.ParamError(f"unknown check {args.check!r}: choose hover")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise P.ParamError(f"--duration must be > 0 s, got {args.duration}")
+        if args.rt_priority:
+            _check_rt_priority(args.rt_priority, cfg.speedup)      # ParamError: one line, exit 2
         for name, val in (("--link-timeout", args.link_timeout), ("--startup-timeout", args.startup_timeout)):
             if not (math.isfinite(val) and val > 0):
                 raise P.ParamError(f"{name} must be > 0 s, got {val}")

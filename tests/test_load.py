@@ -192,6 +192,28 @@ def test_instances_0_to_3_get_distinct_ports_and_sysids(monkeypatch):
     assert [bench.instance_ports(n) for n in range(4)] == [(4560 + n, 14550 + 10 * n, 1 + n) for n in range(4)]
 
 
+def test_rt_priority_is_checked_up_front_and_applied_after_the_warm_up(monkeypatch, capsys):
+    """``mars-sitl --rt-priority N``: refused in one line at --speedup 0 or out of 1..99 (exit 2, nothing started);
+    each process applies it itself once warmed up (``apply_rt_priority``, from MARS_SITL_RT_PRIORITY), and a
+    value it cannot apply is one line and ordinary scheduling, never a failed flight."""
+    from autopilot import hil_link
+    from sitl import launch
+
+    started = []
+    monkeypatch.setattr(launch, "spawn", lambda args, **kw: started.append(args))
+    monkeypatch.setattr("sitl.hil.build_plant_side", lambda cfg: None)
+    for argv in (["--rt-priority", "10", "--speedup", "0"], ["--rt-priority", "100"]):
+        assert launch.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: --rt-priority must be 1..99"), err
+    assert not started
+    monkeypatch.delenv(hil_link.RT_PRIORITY_ENV, raising=False)
+    assert hil_link.apply_rt_priority("autopilot") == 0            # not asked: nothing changes
+    monkeypatch.setenv(hil_link.RT_PRIORITY_ENV, "high")
+    assert hil_link.apply_rt_priority("autopilot") == 0
+    assert "not applied" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------- vehicles at once
 def _check(res: dict, n: int) -> None:
     assert len(res["vehicles"]) == n
