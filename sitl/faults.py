@@ -81,6 +81,7 @@ KINDS: dict[str, dict[str, float]] = {
 _RANGES = {"mag": (-100.0, 100.0, False, False), "axis": (0, 2, True, False), "sign": (-1, 1, True, False),
            "prob": (0.0, 1.0, False, False), "size": (0.0, 100.0, False, False), "servo": (1, 6, True, False),
            "pos": (-1.0, 1.0, False, True), "rate": (0.0, 50.0, False, False), "ramp": (0.0, 600.0, False, False)}
+_KIND_RANGES = {("rotor_sag", "mag"): (0.0, 0.9), ("imu_gyro_bias_jump", "mag"): (-10.0, 10.0)}  # per kind
 SENSOR_KINDS = frozenset(k for k in KINDS if not k.startswith(("servo", "rotor")))
 SERVO_NAMES = tuple(model.STATE_NAMES[model.IX_SERVO:model.IX_SERVO + 6])
 
@@ -159,6 +160,7 @@ def make_fault(kind: str, start_s: float, duration_s: float = _INF, **params) ->
         except (TypeError, ValueError):
             raise FaultError(f"fault {kind}: {name} = {v!r} is not a number") from None
         lo, hi, integer, nan_ok = _RANGES[name]
+        lo, hi = _KIND_RANGES.get((kind, name), (lo, hi))
         if math.isnan(v) and nan_ok:
             vals[name] = v
             continue

@@ -55,7 +55,7 @@ def test_parse_text_forms():
     ("gyro_stuck", "KIND@START"), ("gyro_stick@3", "unknown kind"), ("gyro_stuck@x", "start 'x'"),
     ("gyro_stuck@-1", ">= 0"), ("gyro_stuck@nan", "finite"), ("gyro_stuck@3+0", "> 0"),
     ("gyro_stuck@3+y", "duration 'y'"), ("gyro_stuck@3:0.1", "no magnitude"),
-    ("rotor_sag@3:abc", "not a number"), ("servo_stuck@3:servo=7", "outside [1, 6]"),
+    ("rotor_sag@3:abc", "not a number"), ("rotor_sag@3:1.5", "outside [0, 0.9]"), ("servo_stuck@3:servo=7", "outside [1, 6]"),
     ("servo_stuck@3:servo=1.5", "whole number"), ("range_outliers@3:prob=2", "outside [0, 1]"),
     ("range_outliers@3:p=0.1", "unknown parameter 'p'"), ("rotor_sag@3:0.1,0.2", "not NAME=VALUE"),
     ("range_stuck@3:prob=1", "parameters: none"), ("gyro_saturated@3:sign=0", "+1 or -1"),
