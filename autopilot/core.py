@@ -129,7 +129,7 @@ class TrajectoryGuidance:
         return Setpoint(o[0, :3], float(o[0, 3]), o[1, :3], o[2, :3])     # (positional: the fastest call)
 
     def update(self, t: float, est: VehicleState, landed: bool) -> GuidanceOutput:
-        return GuidanceOutput(self.setpoint(t), t >= self._land_from)
+        return _new_tuple(GuidanceOutput, (self.setpoint(t), t >= self._land_from))
 
 
 @dataclass(frozen=True)

@@ -624,8 +624,11 @@ class NavFilter:
             src.invalid += 1
             return
         bg = xn[10:13]
-        comp = np.array([s.flow_x - (th[0] - bg[0] * T), s.flow_y - (th[1] - bg[1] * T)]) / T
-        if float(np.max(np.abs(comp))) > p.flow_max_rate:
+        # derotated flow rate, per axis (scalars: np.max over a 2-array cost more than the rest of the test);
+        # a NaN passes, as np.max's NaN did
+        c0 = abs((s.flow_x - (th[0] - bg[0] * T)) / T)
+        c1 = abs((s.flow_y - (th[1] - bg[1] * T)) / T)
+        if c0 == c0 and c1 == c1 and max(c0, c1) > p.flow_max_rate:
             src.invalid += 1
             return
         m = flow.model(xn, s.flow_x, s.flow_y, s.quality, geo, self._flow_cfg)
