@@ -17,7 +17,11 @@ Per tick k (t_k = k / CONTROL_RATE), in this order in both shells:
     side.record(setpoint, est, saturated)         # what the core flew at tick k; stability checks
 
 (the sitl process pipelines this: it observes tick k+1 before command k arrives, ``sitl.hil``; the log is
-the same, ``advance`` logging the command held from t_k).
+the same, ``advance`` logging the command held from t_k).  The in-process shell makes the last three and the
+next ``observe`` one call, ``side.tick(u, armed, setpoint, state, saturated)``: one compiled kernel
+(``sitl.plant.tick_kernel``) and the sensors' dispatch, the same flight bit for bit.  Each of the four steps
+is one kernel call (``sitl.plant``); Python is left with the sensors' dispatch, the truth sample, the faults
+and the run's events.
 
 The command computed from tick k's samples acts from t_{k+1} (one control period of computation delay, as on
 a real flight computer): that is what lets the two-process shell step the plant while the autopilot computes.
