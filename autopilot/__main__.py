@@ -312,7 +312,8 @@ def run(args) -> int:
                     traj, land_at = hover_check_trajectory(pos, yaw)
                     check = HoverCheck(land_at, float(pos[2]))
                 if traj is not None:   # the plan, under the camera-time failsafe on the filter (as in process)
-                    core.guidance = planned_guidance(core, traj, land_at)
+                    nav_p = store.instance("nav") if store is not None and "nav" in store.components() else None
+                    core.guidance = planned_guidance(core, traj, land_at, nav_p)   # (FS_VIS_ACTION of the table)
                 core.reset(t_us, pos, yaw, on_ground=not args.airborne, armed=armed)
                 link.want_truth = truth_fb      # on its filter the core needs the truth only for the start
             out = core.step(t_us, tick.samples, tick.truth if truth_fb else None)
