@@ -132,10 +132,16 @@ class Fault:
 
     def text(self) -> str:
         """The fault in its text form (parse_fault(f.text()) == f)."""
-        s = f"{self.kind}@{self.start_s:.17g}" + ("" if math.isinf(self.duration_s) else f"+{self.duration_s:.17g}")
+        s = f"{self.kind}@{_num(self.start_s)}" + ("" if math.isinf(self.duration_s) else f"+{_num(self.duration_s)}")
         if self.params:
-            s += ":" + ",".join(f"{k}={v:.17g}" for k, v in self.params)
+            s += ":" + ",".join(f"{k}={_num(v)}" for k, v in self.params)
         return s
+
+
+def _num(v: float) -> str:
+    """The shortest text that reads back as the same float (5.0 -> 5, 0.1 -> 0.1)."""
+    r = repr(float(v))
+    return r[:-2] if r.endswith(".0") else r
 
 
 def make_fault(kind: str, start_s: float, duration_s: float = _INF, **params) -> Fault:

@@ -80,6 +80,24 @@ def test_mavlink_map_agrees_with_the_autopilot_table_and_ok_clears():
         from_mavlink(4, 1, 0, 0.0)                           # GPS: not simulated
 
 
+def test_scenario_faults_key_and_fault_option(monkeypatch):
+    import sitl.scenarios.setup as setup_mod
+    from sitl.scenarios import build
+    from sitl.scenarios.setup import ScenarioError, scenario_setup
+
+    def with_faults(name, rest):
+        sc = build(name, rest)
+        sc.faults = ({"kind": "range_stuck", "start_s": 5.0, "duration_s": 2.0}, "rotor_sag@6:0.1")
+        return sc
+
+    monkeypatch.setattr(setup_mod, "build", with_faults)
+    fs = scenario_setup("hover-steps", faults=["gyro_stuck@7"])
+    assert [f.text() for f in fs.faults] == ["range_stuck@5+2", "rotor_sag@6:mag=0.1,ramp=1",
+                                             "gyro_stuck@7"]
+    with pytest.raises(ScenarioError, match="unknown kind"):
+        scenario_setup("hover-steps", faults=["gyro_stuk@7"])
+
+
 def _run_injector(faults, n=600, seed=3):
     """Samples through a FaultInjector: a tick's IMU sample every tick, a range every 10th, a flow every 17th."""
     inj = FaultInjector(faults, seed)

@@ -33,6 +33,7 @@ class Scenario:
     trajectory: Trajectory
     env_defaults: dict = field(default_factory=dict)  # applied unless --set overrides them
     land_at: float | None = None    # reference reaches the ground here (then idle once down)
+    faults: tuple = ()              # sitl.faults entries ({"kind", "start_s", "duration_s", NAME: VALUE} or text)
 
 
 def _steps(start, steps) -> Trajectory:

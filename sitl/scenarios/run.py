@@ -277,6 +277,8 @@ def run_scenario(name: str, controller: str = "nonlinear", vehicle: str = "ingen
     if feedback == "ekf":
         out.update(est_metrics(log))
     out.update(extra)
+    if fs.faults:
+        out["faults"] = [f.text() for f in fs.faults]
     warn = []
     if out["saturation_fraction"] > 0.2:
         warn.append(f"actuators at a limit in {100 * out['saturation_fraction']:.0f} % of the control steps: "

@@ -69,7 +69,8 @@ def scenario_setup(name: str, vehicle: str = "ingenuity", sets: list[str] | None
     from ..faults import Fault, FaultError, fault_from_dict, parse_fault
 
     try:
-        fl = tuple(fault_from_dict(f) if isinstance(f, dict) else f for f in getattr(sc, "faults", ()))
+        fl = tuple(fault_from_dict(f) if isinstance(f, dict) else f if isinstance(f, Fault) else parse_fault(f)
+                   for f in getattr(sc, "faults", ()))
         fl += tuple(f if isinstance(f, Fault) else parse_fault(f) for f in faults)
     except FaultError as exc:
         raise ScenarioError(str(exc)) from None
