@@ -45,7 +45,7 @@ import numpy as np
 
 from .actuators import encode_controls
 from .core import CONTROL_PERIOD_US
-from .hil_link import HilLink, LinkError, LinkLost, build_core, initial_condition
+from .hil_link import HilLink, LinkError, LinkLost, build_core, freeze_heap, initial_condition
 from .navigation.planned import planned_guidance
 
 BASE_PORT = 4560
@@ -289,6 +289,7 @@ def run(args) -> int:
         warm = warm_up("autopilot", Context(vehicle=args.vehicle, controller=args.controller,
                                             feedback=args.feedback, gains=gains, ekf_params=ekf_params))
         report(warm, "autopilot", total_s=time.perf_counter() - t_start, tuned=tuned)
+        freeze_heap()          # no full-heap collection pauses in flight (hil_link.freeze_heap)
         link.connect()
         wall0 = time.perf_counter()          # the flight's wall time, from the connection
         print(f"autopilot: instance {args.instance} (sysid {1 + args.instance}) on tcp:127.0.0.1:"

@@ -467,6 +467,8 @@ def _judge(v: dict, speedup: float) -> dict:
         ap = json.loads(ap_line[-1].split("); link ", 1)[1]) if ap_line else {}
     except ValueError:
         ap = {}
+    # None when the autopilot printed no summary: seen under --rt-priority, it died of a KeyboardInterrupt raised
+    # outside its handlers ("autopilot: interrupted") when the launcher's SIGTERM met the end of the run
     r["autopilot"] = {k: ap.get(k) for k in ("ticks", "cpu_s", "step_max_ms", "steps_over_period")}
     sim = rec.get("sim_time_s") or 0.0
     # CPU of the vehicle's two processes per simulated second (the cost of real time, whatever the load)

@@ -71,7 +71,7 @@ import numpy as np
 from autopilot import mavlink_hil as M
 from autopilot.core import CONTROL_PERIOD_US
 from autopilot.geodesy import JEZERO_HOME, MARS_RADIUS_M
-from autopilot.hil_link import apply_rt_priority
+from autopilot.hil_link import apply_rt_priority, freeze_heap
 from autopilot.inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from autopilot.warmup import finish, report
 
@@ -598,7 +598,9 @@ def warm_up(cfg: SitlConfig):
     return run_drills("sitl", Context(vehicle=cfg.vehicle, sitl_cfg=cfg))
 
 
-def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
+def run(cfg: SitlConfig, out=sys.stderr, built=None, freeze: bool = False) -> int:
+    """Fly the plant side behind the link (module docstring); ``freeze``: the process main's ``gc.freeze`` after
+    the warm-up (``autopilot.hil_link.freeze_heap``)."""
     side, x0, duration, keep = build_plant_side(cfg) if built is None else built
     port = BASE_PORT + cfg.instance
     link = SimLink(port, cfg.accept_timeout_s, cfg.link_timeout_s, home=cfg.home, step_wait_s=cfg.step_wait_s)
@@ -615,6 +617,8 @@ def run(cfg: SitlConfig, out=sys.stderr, built=None) -> int:
         t0 = time.perf_counter()
         warm = warm_up(cfg)      # while the autopilot warms up its own; it connects once both are done
         report(warm, "sitl", out, total_s=time.perf_counter() - t0)
+        if freeze:
+            freeze_heap()                   # no full-heap collection pauses in flight (hil_link.freeze_heap)
         apply_rt_priority("sitl", out)      # mars-sitl --rt-priority: from the link on, not while compiling
         link.accept()
         if cfg.log_dir:
@@ -817,7 +821,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     signal.signal(signal.SIGINT, _sigterm)
     try:
-        return run(cfg, built=built)
+        return run(cfg, built=built, freeze=True)
     except SitlError as exc:
         print(f"error: sitl: {exc}", file=sys.stderr)
         return 1

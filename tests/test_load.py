@@ -230,13 +230,15 @@ def _check(res: dict, n: int) -> None:
         assert 0 <= rec["missed_periods"] <= rec["periods"] and rec["max_late_ms"] >= 0.0, who
         assert sum(rec["late_ms_hist"].values()) == rec["missed_periods"], who
         ap = v["autopilot"]                                         # the autopilot's own step times (hil_link)
-        assert ap["ticks"] >= rec["periods"] - 5 and 0 <= ap["steps_over_period"] <= ap["ticks"], who
-        assert ap["step_max_ms"] > 0.0, who
+        if ap["ticks"] is not None:      # (its summary line; see bench/load.py for the stop race that can cut it)
+            assert ap["ticks"] >= rec["periods"] - 5 and 0 <= ap["steps_over_period"] <= ap["ticks"], who
+            assert ap["step_max_ms"] > 0.0, who
         if v["max_rate"]:
             assert v["interval_us"] == {"ATTITUDE": 20_000, "LOCAL_POSITION_NED": 20_000}, who
             # 50 Hz of simulation time: the stamps of consecutive ATTITUDE messages are 20 ms apart
             assert v["attitude_sim_hz"] == pytest.approx(50.0, rel=0.05), who
             assert v["latency_ms"]["n"] > 100, who
+    assert any(v["autopilot"]["ticks"] for v in res["vehicles"])
 
 
 @pytest.mark.timeout(180)
