@@ -371,3 +371,23 @@ def test_inject_failure_over_mavlink_denied_then_lands(tmp_path):
         g.wait(lambda: any("Landed: touchdown detected" in t for t in g.texts()), 60, "the touchdown")
         g.wait(lambda: not g.armed, 10, "disarmed")
         assert g.t_sim - t0 < 20.0
+
+
+# ====================================================================== both shells, bit for bit
+LOCK_FAULTS = ["servo_stuck@2.5:servo=3,pos=0.03", "range_outliers@3:prob=0.5", "imu_drop@3.5+0.2:prob=0.3",
+               "camera_frozen@4+0.3", "rotor_sag@4:0.05,ramp=0.5"]
+
+
+@pytest.mark.slow        # two processes' start-up (~10-20 s); in process, the MAVLink path = the list (above)
+def test_faults_fly_the_same_flight_in_both_shells():
+    """The take-off of complex-gust on the filter with a stuck servo, seeded outliers, dropped IMU samples
+    (HIL_SENSOR with the clock only), frozen frames and a rotor sag: in process and over the lockstep link,
+    the same flight bit for bit."""
+    from sitl.scenarios.run import run_scenario
+
+    a, b = (run_scenario("complex-gust", "nonlinear", seed=0, feedback="ekf", shell=sh, duration=5.0,
+                         faults=LOCK_FAULTS) for sh in ("inprocess", "lockstep"))
+    la, lb = a["_log"], b["_log"]
+    assert la.state.shape == lb.state.shape and np.array_equal(la.state, lb.state)
+    assert np.array_equal(la.est, lb.est, equal_nan=True) and a["faults"] == b["faults"]
+    assert a["innovation_rejects"] == b["innovation_rejects"] and a["innovation_rejects"]["range"] > 0
