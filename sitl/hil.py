@@ -3,7 +3,7 @@
     python -m sitl.hil [--instance N] [--scenario NAME | --start ground|hover:ALT] [--vehicle V] [--seed N]
                        [--set NAME=VALUE ...] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S]
                        [--speedup X] [--duration S] [--home LAT,LON,ALT] [--log DIR] [--record FILE.npz]
-                       [--step-wait S]
+                       [--step-wait S] [--fault SPEC ...]
 
 It listens on TCP 127.0.0.1:(4560 + instance) and accepts one autopilot (``python -m autopilot``, or PX4's
 simulator module), waits for its first HEARTBEAT (bounded; PX4 sends one at once, as jMAVSim requires), then
@@ -51,6 +51,11 @@ The summary (the last line on stderr; ``DIR/sitl.json`` with ``--log DIR``; in `
 figures: ``paced``, ``periods``, ``missed_periods``, ``overruns``, ``max_late_ms``, ``slips`` and
 ``wall0_unix_s`` (the Unix time tick 0 went out: tick k is due at ``wall0_unix_s + t_k / X`` plus the slip
 before it, ``slip_log``; what telemetry latency is measured against).  ``--record FILE.npz`` saves the plant side's flight log (for ``python -m sitl.scenarios run --shell lockstep``).
+
+Faults (``sitl.faults``): ``--fault SPEC`` and a scenario's own, applied by the plant side; a COMMAND_LONG
+MAV_CMD_INJECT_FAILURE (420) from the autopilot (a ground station's, forwarded when SIM_FAULT_EN is 1; param4 the
+tick it applies from, at the earliest the tick after next) is ACCEPTED for a simulated (FAILURE_UNIT,
+FAILURE_TYPE) pair, else UNSUPPORTED.  A dropped IMU sample still sends HIL_SENSOR, fields_updated 0: the clock.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
     mars-sitl [--speedup X] [--controller C] [--vehicle V] [--feedback ekf|truth] [--check hover]
               [--home LAT,LON,ALT] [--wind N,E[,D]] [--gust SPEED,DIR_DEG,START_S,DURATION_S] [--set NAME=VALUE]
               [--seed N] [--instance N] [--out ADDRESS] [--log DIR] [--duration S] [--startup-timeout S]
+              [--fault KIND@START[+DURATION][:MAG][,NAME=VALUE...] ...]    (sensor/actuator faults: sitl/faults.py)
 
 The vehicle flies its own navigation filter (``--feedback ekf``, the default, as PX4's and ArduPilot's SITL
 do); ``--feedback truth`` (the controllers fly the simulator's true state) is an analysis option, named as such
