@@ -39,6 +39,8 @@ sitl -> autopilot, per control tick k (t_k = time_usec, simulation time in us si
   - HIL_SENSOR (107), last: the IMU (accel m/s^2 specific force, gyro rad/s, FRD), id 0, fields_updated =
     ACCEL | GYRO (0x3F; Mars: no magnetometer, no barometer).  Its time_usec is the autopilot's only clock; its
     arrival completes tick k (the samples of the tick are the IMU first, then the others in the order sent).
+    fields_updated 0: the clock only (an IMU sample dropped by an injected fault, ``sitl.faults``): the tick
+    carries the other samples.
 autopilot -> sitl, per tick: HIL_ACTUATOR_CONTROLS (93) answering tick k (time_usec = t_k, flags bit 0
   LOCKSTEP, mode = 1 | 128 when armed), then POSITION_TARGET_LOCAL_NED (85, time_boot_ms = t_k // 1000) with
   the setpoint the core flew (NED m, m/s, m/s^2, yaw rad; type_mask 0xFFFF when idle: nothing to fly).  Every
@@ -47,6 +49,8 @@ autopilot -> sitl, per tick: HIL_ACTUATOR_CONTROLS (93) answering tick k (time_u
   param2 = one control period in us) on truth feedback, REQUEST_MESSAGE (512, param1 = 331: once, the launch
   pad) on the filter.  PX4's simulator module sends SET_MESSAGE_INTERVAL (param1 = 115, param2 = 5000) and
   one HEARTBEAT with autopilot MAV_AUTOPILOT_PX4 (12), and answers with the latest HIL_SENSOR time it has seen.
+  A ground station's MAV_CMD_INJECT_FAILURE (SIM_FAULT_EN 1) goes on as COMMAND_LONG 420 (param1-3 as sent,
+  param4 the control tick it applies from: the step's + 2), before that tick's answer; COMMAND_ACK back.
 Either side: HEARTBEAT (the autopilot's first one starts the sensor data).  ``system_status``
 MAV_STATE_POWEROFF (8) announces a deliberate end of the run (the peer then closes): a close without it is a
 lost link.
