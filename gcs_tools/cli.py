@@ -112,6 +112,11 @@ def run(args) -> int:
         m = missionfile.load(args.file)     # bad files fail before any traffic
     if args.cmd == "takeoff" and not (math.isfinite(args.alt) and args.alt > 0):     # ... and bad values too
         raise ValueError(f"takeoff altitude must be a positive number of metres, not {args.alt}")
+    if args.cmd == "mode":
+        from .mav import MODES
+
+        if args.name.upper() not in MODES:
+            raise ValueError(f"unknown mode {args.name.upper()!r}: one of {', '.join(MODES)}")
     log = getattr(args, "log", None)
     from .mav import read_signing_key
 

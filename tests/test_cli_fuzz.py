@@ -105,6 +105,7 @@ SLOTS = [
     ("mars-gcs", ["--connect", "@", "arm"], "name"),
     ("mars-gcs", ["--signing-key", "@", "arm"], "key_file"),
     ("mars-gcs", ["takeoff", "@"], "number"),
+    ("mars-gcs", ["mode", "@"], "name"),
     # analysis, scenarios, campaign, design, replay
     ("analysis", ["gap", "@", str(MODEL)], "model_file"),
     ("analysis", ["gap", str(MODEL), "@"], "model_file"),
@@ -128,6 +129,7 @@ SLOTS = [
     ("design", ["margins", "--controller", "nonlinear", "--model", "@"], "model_file"),
     ("design", ["margins", "--controller", "nonlinear", "--gain", "@"], "set"),
     ("replay", ["@"], "any_file"),
+    ("replay", ["@", "--zz"], "any_file"),                # an unknown flag: one line too (argparse's usage dump)
 ]
 
 # the first call each command makes once its input is accepted

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -156,8 +157,8 @@ def load_record(path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise RecordError(f"{path}: not a readable .npz filter record ({exc})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:     # empty, truncated, not a zip
+        raise RecordError(f"{path}: not a readable .npz filter record ({exc or type(exc).__name__})") from None
     if "schema" not in d or int(d["schema"]) != SCHEMA or "ev_kind" not in d:
         raise RecordError(f"{path}: not a navigation-filter record of schema {SCHEMA}")
     return d

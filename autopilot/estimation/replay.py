@@ -238,8 +238,13 @@ def main(argv=None) -> int:
     import argparse
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m autopilot.estimation.replay", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    class _Parser(argparse.ArgumentParser):
+        def error(self, message: str):      # one line, exit 2 (no usage dump)
+            print(f"error: {self.prog}: {message} (see --help)", file=sys.stderr)
+            sys.exit(2)
+
+    ap = _Parser(prog="python -m autopilot.estimation.replay", description=__doc__,
+                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("record")
     ap.add_argument("--set", action="append", default=[], metavar="EKF_NAME=VALUE")
     ap.add_argument("--plot", default=None, metavar="DIR")
