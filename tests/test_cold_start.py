@@ -198,5 +198,6 @@ def test_lockstep_flight_from_empty_numba_and_gain_caches(tmp_path):
     warmed = {k for k, sigs in reports["sitl"]["after"].items() if sigs}
     for k in ("sitl.model.rk4_step", "sitl.model.derivatives", "sitl.sensors.imu.imu_kernel",
               "sitl.sensors.camera.flow_kernel", "sitl.sensors.rangefinder.range_kernel",
-              "sitl.sensors.inclinometer.tilt_kernel", "sitl.runner._record_kernel"):
+              "sitl.sensors.inclinometer.tilt_kernel", "sitl.plant.observe_kernel", "sitl.plant.advance_kernel",
+              "sitl.plant.record_kernel", "sitl.environment.wind.wind_kernel"):
         assert k in warmed, k
