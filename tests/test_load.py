@@ -8,6 +8,8 @@ documented instance numbering, and vehicles flown at once by their own clients (
   GET_MESSAGE_INTERVAL reports the interval in force; the SR_*_HZ parameters stop at 50.
 - ``mars-sitl --instance 0..3`` maps to distinct simulator ports, GCS ports and sysids (the launcher's own
   commands, captured without starting anything; real runs take free instances).
+- ``mars-sitl --rt-priority N`` is checked before anything starts (one line, exit 2) and applied by each process
+  itself after its warm-up; a value it cannot apply is one line, never a failed flight.
 - End to end (``bench/load.py``'s runner on free instances): two vehicles at ``--speedup 2`` flown at once, one
   by a pymavlink client that asks every stream at its maximum, one by ``mars-gcs fly``; each client sees only
   its own vehicle's sysid and its own mission, both missions reach their waypoints, no link is declared lost,
