@@ -255,3 +255,38 @@ def test_a_mission_on_the_filter_lands_when_the_camera_desyncs():
           f"{x_end[0]:.1f} m north (waypoint 40 m)")
     # braking from 2 m/s at WPNAV_ACCEL_Z (0.5 m/s^2) takes 4 m: measured 4.62 m, at 22.4 m north
     assert float(np.hypot(*(x_end - x_det))) < 6.0 and x_end[0] < 40.0 - 10.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_mars_sitl_mission_over_mavlink_lands_when_the_camera_desyncs(tmp_path):
+    """The product end to end: ``mars-sitl`` (the sitl and autopilot processes, on the filter) with the camera
+    desynced at DESYNC s of simulation time, a pymavlink ground station uploading take-off to 8 m, a waypoint
+    40 m north and a landing, arming shortly before the desync; the GCS sees the failsafe's STATUSTEXT and LAND,
+    then landed and disarmed, short of the waypoint (the flight record's truth)."""
+    from e2e_helpers import Gcs, Sitl, Truth, landed_and_disarmed, mav, square_mission
+
+    desync = 100.0
+    with Sitl(tmp_path, feedback="ekf", extra=["--set", f"cam_desync_at_s={desync}"]) as sitl, \
+            Gcs(sitl.port) as g:
+        assert g.connect(60) == sitl.sysid
+        home = g.home()
+        rows = square_mission(home, takeoff_m=8.0, points=[(40.0, 0.0, 8.0)], hold_s=0.0)
+        assert g.upload(rows) == mav.MAV_MISSION_ACCEPTED
+        g.wait(lambda: g.t_sim >= desync - 10.0, 300, "simulation time near the desync")  # idle on the ground
+        ack = g.arm()
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, g.texts()
+        ack = g.set_mode(3)                                                  # AUTO
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, g.texts()
+        airborne = [False]
+        g.wait(lambda: landed_and_disarmed(g, airborne), 300, "landed and disarmed")
+        g.pump(0.5)
+    said = [(t, x) for _, t, x in g.seen.statustext if "vision/IMU desync" in x]
+    assert said, g.texts()
+    assert 9 in g.seen.modes                                                 # LAND (ArduCopter 9)
+    truth = Truth.load(sitl.tlog)
+    end = truth.final()
+    print(f"\nmars-sitl mission: desync at {desync:g} s, failsafe announced at {said[0][0]:.2f} s: "
+          f"{said[0][1]!r}; landed at {end[0]:.1f} m north, {end[1]:.1f} m east (waypoint 40 m north)")
+    assert desync < said[0][0] < desync + 10.0
+    assert truth.max_height() > 5.0 and end[0] < 40.0 - 10.0
