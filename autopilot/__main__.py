@@ -39,6 +39,7 @@ import json
 import math
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -344,6 +345,12 @@ def run(args) -> int:
     except KeyboardInterrupt:
         status, why = 130, "interrupted"
     finally:
+        # the run is over: a signal from here on (the launcher's SIGTERM as the run ends on its own) must not cut
+        # the close, the record or the summary
+        # (link.close does the same, but returns at once when the link closed itself on the simulator's end)
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, _swallow)
         link.close(announce=True)
         if gcs is not None:
             gcs.close()
