@@ -1,0 +1,82 @@
+"""Facts the mutation probe (``bench/mutation_probe.py``, ``docs/mutation.md``) found no test reading: each test
+here fails with the named mutant planted and passes on the code as it is."""
+
+from __future__ import annotations
+
+import pytest
+from test_gcs_endpoint_harness import Rig
+from test_gcs_endpoint_mission import MISSION, acks, requests, send_item, upload
+
+
+@pytest.fixture
+def rig():
+    with Rig() as r:
+        yield r
+
+
+# ---------------------------------------------------------------- mission protocol (autopilot/gcs/missionproto.py)
+def test_a_mission_count_of_another_length_starts_the_upload_over(rig):
+    """G01: a client that gives up on an upload and starts another with a different count gets the new one from
+    item 0, and the vehicle stores that one whole (not the old count's worth of items)."""
+    rig.mav.mission_count_send(1, 1, 3, 0)
+    for _ in range(40):
+        if 0 in requests(rig.step()):
+            break
+    send_item(rig, MISSION[0])
+    for _ in range(40):
+        if 1 in requests(rig.step()):
+            break
+    seen = upload(rig, MISSION)                        # 6 items now
+    assert requests(seen)[0] == 0 and acks(seen) == [(0, 0)]
+    assert [it.command for it in rig.nav.missions[0]] == [it["command"] for it in MISSION]
+
+
+def test_a_refused_item_ends_the_upload(rig):
+    """G02: after an item is refused (MISSION_ACK with its result) the upload is over: the client sending the
+    rest of the items, from the refused one's sequence number on, must not complete it into a new mission."""
+    upload(rig, MISSION)
+    old = list(rig.nav.missions[0])
+    items = [dict(it) for it in MISSION]
+    items[3]["z"] = 500.0                              # above NAV_ALT_MAX: refused
+    seen = upload(rig, items)
+    assert acks(seen) and acks(seen)[0][0] != 0
+    for it in MISSION[3:]:                             # the valid items 3, 4, 5
+        send_item(rig, it)
+        assert acks(rig.step(2)) == []
+    assert rig.nav.missions[0] == old and not rig.ep.missions.busy
+
+
+def test_legacy_local_frame_items_carry_metres():
+    """G04: a legacy MISSION_ITEM (float x/y) in a local frame (MAV_FRAME_LOCAL_NED) carries metres, stored as
+    m x 1e4 (MISSION_ITEM_INT's convention for local frames); in a global frame degrees, stored as degE7."""
+    import math
+    from types import SimpleNamespace
+
+    from autopilot.gcs.missionproto import item_from_float
+
+    def legacy(frame, x, y):
+        return SimpleNamespace(seq=1, frame=frame, command=16, current=0, autocontinue=1, param1=0.0, param2=0.5,
+                               param3=0.0, param4=math.nan, x=x, y=y, z=-4.0, mission_type=0)
+
+    local = item_from_float(legacy(1, 12.5, -3.25))
+    assert (local.x, local.y) == (125000, -32500)
+    glob = item_from_float(legacy(3, 18.4447, 77.4508))
+    assert (glob.x, glob.y) == (184447000, 774508000)
+
+
+def test_each_item_received_restarts_the_retry_count(rig):
+    """G07: the retry budget (MISSION retries x timeout) is per item: a slow client that needs 15 retries for
+    every item still completes a 4-item upload (60 retries in all, the budget 20)."""
+    from test_gcs_endpoint_harness import M
+
+    mp = rig.ep.missions
+    rig.mav.mission_count_send(1, 1, 4, 0)
+    rig.step(2)
+    for seq in range(4):
+        for _ in range(15):                          # 15 timeouts (each answered by a repeated request)
+            rig.clock.t += mp.timeout_s + 0.01
+            got = rig.step(2)
+            assert (M.MAV_MISSION_OPERATION_CANCELLED, 0) not in acks(got), f"cancelled at item {seq}"
+        send_item(rig, MISSION[seq])
+        rig.step(2)
+    assert [it.command for it in rig.nav.missions[0]] == [it["command"] for it in MISSION[:4]]
