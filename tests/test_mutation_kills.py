@@ -80,3 +80,41 @@ def test_each_item_received_restarts_the_retry_count(rig):
         send_item(rig, MISSION[seq])
         rig.step(2)
     assert [it.command for it in rig.nav.missions[0]] == [it["command"] for it in MISSION[:4]]
+
+
+# ---------------------------------------------------------------- touchdown detection (autopilot/navigation/touchdown.py)
+def _detect(vz: float, tf, seconds: float = 3.0, dt: float = 0.01) -> float | None:
+    """Feed the detector a vehicle moving down at ``vz`` (m/s, z integrating it) with thrust demand ``tf``; ->
+    the time of touchdown, or None."""
+    from autopilot.navigation.params import NavParams
+    from autopilot.navigation.touchdown import TouchdownDetector
+
+    P, det, z = NavParams(), TouchdownDetector(), -0.2
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        z += vz * dt
+        if det.update(t, z, vz, tf, P):
+            return t
+    return None
+
+
+def test_touchdown_needs_the_vehicle_to_stop_descending():
+    """N01: a slow descent (vertical speed below LAND_DET_VZ, 0.1 m/s) is not a touchdown however long it lasts:
+    the height must stay within 5 cm for LAND_DET_TIME; at rest it is detected after LAND_DET_TIME."""
+    from autopilot.navigation.params import NavParams
+
+    P = NavParams()
+    assert 0.1 < P.land_detect_vz
+    assert _detect(0.1, 0.3) is None
+    t = _detect(0.0, 0.3)
+    assert t is not None and P.land_detect_time - 0.02 <= t <= P.land_detect_time + 0.02
+
+
+def test_touchdown_needs_the_thrust_demand_below_the_threshold():
+    """N02: at rest but with the thrust demand at or above LAND_DET_THR of hover (the controller still holding the
+    vehicle up, e.g. a hover on a low ceiling) there is no touchdown; below it, or unknown, there is."""
+    from autopilot.navigation.params import NavParams
+
+    P = NavParams()
+    assert _detect(0.0, P.land_detect_thrust + 0.05) is None and _detect(0.0, 0.95) is None
+    assert _detect(0.0, P.land_detect_thrust - 0.05) is not None and _detect(0.0, None) is not None
