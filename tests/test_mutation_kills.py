@@ -118,3 +118,42 @@ def test_touchdown_needs_the_thrust_demand_below_the_threshold():
     P = NavParams()
     assert _detect(0.0, P.land_detect_thrust + 0.05) is None and _detect(0.0, 0.95) is None
     assert _detect(0.0, P.land_detect_thrust - 0.05) is not None and _detect(0.0, None) is not None
+
+
+# ---------------------------------------------------------------- battery (autopilot/navigation/battery.py, failsafe.py)
+def test_flight_power_grows_as_thrust_to_the_three_halves():
+    """N05: the armed power above idle follows momentum theory, P_induced ~ T^1.5 (at a quarter of the hover
+    thrust an eighth of the hover power above idle); disarmed the avionics alone."""
+    from autopilot.navigation.battery import Battery
+    from autopilot.navigation.params import NavParams
+
+    P = NavParams()
+    b = Battery(P)
+    extra = P.batt_p_hover - P.batt_p_idle
+    assert b.power(True, 1.0) == pytest.approx(P.batt_p_hover)
+    assert b.power(True, 0.25) - P.batt_p_idle == pytest.approx(extra / 8.0)
+    assert b.power(True, 0.0) == pytest.approx(P.batt_p_idle) and b.power(False, 0.7) == P.batt_p_avionics
+
+
+def test_battery_critical_fires_once_until_it_clears():
+    """N06: a battery below BATT_CRT_PCT triggers its failsafe once, not at every check (each trigger is an
+    action and a STATUSTEXT)."""
+    from autopilot.navigation.failsafe import FailsafeMonitor
+    from autopilot.navigation.params import NavParams
+
+    P, fs = NavParams(), FailsafeMonitor()
+    keys = []
+    for k in range(5):
+        keys += [tr.key for tr in fs.check(k * 0.1, P, P.batt_crit_pct - 1.0, True, (), False, (0.0, 0.0, -2.0),
+                                           None) if hasattr(tr, "action")]
+    assert keys.count("batt_crit") == 1 and keys[0] == "batt_crit"
+
+
+def test_local_frame_mission_items_are_north_east_down():
+    """N09: a MAV_FRAME_LOCAL_NED item's x is north and y east (m x 1e4), z down."""
+    from autopilot.geodesy import JEZERO_HOME, Home
+    from autopilot.navigation.mission import item_position
+    from autopilot.vehicle_api import MissionItem
+
+    it = MissionItem(1, 1, 16, 0, 1, 0.0, 0.5, 0.0, 0.0, 125000, -32500, -4.0, 0)
+    assert item_position(it, Home(*JEZERO_HOME), (0.0, 0.0)) == pytest.approx((12.5, -3.25, -4.0))
