@@ -16,3 +16,7 @@ def _one_line_interrupt(kind, value, tb):
 
 if _sys.argv[:1] == ["-m"] or _sys.argv[0].rsplit("/", 1)[-1] in ("mars-sitl", "mars-gcs"):
     _sys.excepthook = _one_line_interrupt
+
+from . import kernel_cache as _kernel_cache  # noqa: E402
+
+_kernel_cache.check()     # before any kernel loads from numba's cache (autopilot/kernel_cache.py)

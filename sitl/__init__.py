@@ -16,3 +16,5 @@ def _one_line_interrupt(kind, value, tb):
 
 if _sys.argv[:1] == ["-m"] or _sys.argv[0].rsplit("/", 1)[-1] in ("mars-sitl", "mars-gcs"):
     _sys.excepthook = _one_line_interrupt
+
+import autopilot as _autopilot  # noqa: E402,F401  (its __init__ refreshes numba's kernel cache first)

@@ -170,9 +170,9 @@ class Plant:
 # speed in them).  Every expression below is the one of the Python code it replaced, in the same order, so
 # the flights are the same bit for bit.
 # numba's on-disk cache (cache=True) of these kernels is keyed on this file alone, yet it holds the model and
-# wind kernels they call compiled in: a change to ``sitl.model`` or ``sitl.environment.wind`` leaves the cached
-# tick stale until this file changes too (edit it in the same commit) or ``sitl/__pycache__/plant.*.nb[ci]``
-# are removed.
+# wind kernels they call compiled in: ``autopilot/kernel_cache.py`` deletes the packages' cached kernels at
+# start-up whenever any of their source files changed, so a change to ``sitl.model`` or the wind never leaves a
+# stale tick.
 NX, NAUX = model.NX, model.NAUX
 S_X = 0                       # x_k (NX)
 S_XA = S_X + NX               # physics buffers (NX, NX)
