@@ -157,3 +157,20 @@ def test_local_frame_mission_items_are_north_east_down():
 
     it = MissionItem(1, 1, 16, 0, 1, 0.0, 0.5, 0.0, 0.0, 125000, -32500, -4.0, 0)
     assert item_position(it, Home(*JEZERO_HOME), (0.0, 0.0)) == pytest.approx((12.5, -3.25, -4.0))
+
+
+# ---------------------------------------------------------------- sensors (sitl/sensors/)
+def test_rangefinder_reads_at_least_its_minimum():
+    """S05: below its minimum range (the vehicle on its feet, or noise pushing a short reading down) the laser
+    reads its minimum, never less (never a negative distance)."""
+    import numpy as np
+
+    from sitl.sensors.rangefinder import range_kernel
+
+    x = np.zeros(20)
+    x[2], x[3] = -0.05, 1.0                      # 5 cm above the ground, level
+    P = np.array([0.0, 0.0, 0.0, 0.2, 40.0, 0.01, 0.0, 0.0])   # offset, min 0.2 m, max 40 m, sigma, quantum, dropout
+    for z in (-30.0, -1.0, 0.0, 3.0):
+        assert range_kernel(x, P, z, 0.5) == np.float32(0.2)
+    x[2] = -3.0
+    assert range_kernel(x, P, 0.0, 0.5) == np.float32(3.0)
