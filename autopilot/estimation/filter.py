@@ -17,9 +17,10 @@ Timing (after PX4 EKF2):
 
 Samples that arrive too late for the horizon (older than the filter state) are counted as invalid.
 
-Update algebra: ``_ErrorState`` holds the error state (zero before each update) and the 15x15 covariance (all
-this filter used of filterpy's ``ExtendedKalmanFilter``: importing filterpy pulls in scipy.stats, about a second
-of every autopilot start); the covariance prediction ``F P F^T + Q`` and the update arithmetic -- filterpy's own
+Update algebra: filterpy's ``ExtendedKalmanFilter`` holds the error state (zero before each update) and the
+15x15 covariance (importing filterpy pulls in scipy.stats: ~1.4 s of every autopilot start on this machine,
+kept because the filter is built on filterpy by design -- docs/design.md); the covariance prediction
+``F P F^T + Q`` and the update arithmetic -- filterpy's own
 ``update`` equations, Joseph form -- run in numba on those arrays in place (``kernels.propagate_covariance``,
 ``kernels.joseph_update``, equal to filterpy's ``update`` to ~1e-12 relative,
 tests/test_estimation_update.py): filterpy's generic ``update`` cost ~0.7 ms a call in a loaded flight
@@ -36,6 +37,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
 
 from ..inputs import FlowSample, ImuSample, RangeSample, TiltSample
 from . import kernels as K
@@ -89,17 +91,6 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
 
-
-
-class _ErrorState:
-    """The error state ``x`` (zero between updates) and its covariance ``P``, updated in place by the kernels:
-    what filterpy's ``ExtendedKalmanFilter(n, m)`` held here, with its initial values (x = 0, P = I)."""
-
-    __slots__ = ("x", "P")
-
-    def __init__(self, n: int):
-        self.x = np.zeros(n)
-        self.P = np.eye(n)
 
 
 class NavFilter:
@@ -188,7 +179,8 @@ class NavFilter:
         self._T = np.zeros((K.NE, K.NE))
         self._d = np.zeros(8)               # the delta interval being processed (a row of dbuf)
         self._Q = np.zeros((K.NE, K.NE))
-        self._ekf = _ErrorState(K.NE)
+        self._ekf = ExtendedKalmanFilter(K.NE, 1)
+        self._ekf.x = np.zeros(K.NE)
         self._heap: list = []
         self._seq = 0
         self._ground_log: list[tuple[int, bool]] = [(self._t0, self._on_ground)]
