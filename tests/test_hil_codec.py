@@ -86,3 +86,27 @@ def test_disarmed_commands_give_the_plant_idle_collective():
         c.close()
         link.close()
         release_instance(inst)
+
+
+def test_sitl_drops_commands_from_the_future_and_stale_ones():
+    """X10/X11: a HIL_ACTUATOR_CONTROLS stamped after the last HIL_SENSOR sent (even one tick after) answers
+    nothing and is counted; one stamped before the tick waited for (even one tick before) is stale: counted,
+    not taken as that tick's answer."""
+    link, c, inst = _simlink_pair(M.MAV_AUTOPILOT_GENERIC, [])
+    try:
+        _ticks(link, c, 3)                          # ticks at 0, 2000, 4000 us sent
+        w = M.Writer(1, 1)
+        M.add_actuator_controls(w, 6000, [0.7] * 16, True)      # one tick after the last sent: from the future
+        M.add_actuator_controls(w, 0, [0.1] * 16, True)         # answers tick 0
+        c.sendall(w.take())
+        controls, _armed, _ = link.recv_command(0)
+        assert controls[0] == pytest.approx(0.1) and link.counts["future_commands"] == 1
+        M.add_actuator_controls(w, 0, [0.3] * 16, True)         # stale for tick 2000 (one tick old)
+        M.add_actuator_controls(w, 2000, [0.9] * 16, True)
+        c.sendall(w.take())
+        controls, _armed, _ = link.recv_command(2000)
+        assert controls[0] == pytest.approx(0.9) and link.counts["stale_commands"] == 1
+    finally:
+        c.close()
+        link.close()
+        release_instance(inst)
