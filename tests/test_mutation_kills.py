@@ -174,3 +174,20 @@ def test_rangefinder_reads_at_least_its_minimum():
         assert range_kernel(x, P, z, 0.5) == np.float32(0.2)
     x[2] = -3.0
     assert range_kernel(x, P, 0.0, 0.5) == np.float32(3.0)
+
+
+# ---------------------------------------------------------------- aiding (autopilot/estimation/aiding/stationary.py)
+def test_zero_horizontal_velocity_observes_north_and_east():
+    """E28: armed on its feet the filter fuses zero horizontal velocity: innovation -(v_n, v_e), Jacobian rows
+    e_vn and e_ve (error-state indices 3 and 4), nothing on v_d."""
+    import numpy as np
+
+    from autopilot.estimation.aiding import stationary
+
+    xn = np.zeros(16)
+    xn[6] = 1.0
+    xn[3:6] = (0.3, -0.2, 0.1)
+    m = stationary.model_horizontal(xn, stationary.StationaryConfig(0.05, 0.01))
+    H = np.zeros((2, 15))
+    H[0, 3] = H[1, 4] = 1.0
+    assert np.array_equal(m.H, H) and np.allclose(m.innovation, (-0.3, 0.2))
