@@ -110,3 +110,34 @@ def test_sitl_drops_commands_from_the_future_and_stale_ones():
         c.close()
         link.close()
         release_instance(inst)
+
+
+def test_truth_belongs_to_the_tick_it_came_with():
+    """X16: an ODOMETRY answers the tick it arrives with; the next tick without one carries no truth (a core on
+    its filter asks for the launch pad once; a stale truth must not look like a fresh one)."""
+    from test_hil import IMU, TRUTH
+
+    from autopilot.hil_link import HilLink
+
+    link = HilLink(truth="once")
+    w = M.Writer(1, 200)
+    M.add_odometry(w, TRUTH._replace(t_us=2000))
+    M.add_hil_sensor(w, IMU._replace(t_us=2000))
+    M.add_hil_sensor(w, IMU._replace(t_us=4000))
+    ticks = [t for t in (link._handle(f) for f in M.Parser().feed(w.take())) if t is not None]
+    assert [t.t_us for t in ticks] == [2000, 4000]
+    assert ticks[0].truth is not None and ticks[0].truth.position == TRUTH.position and ticks[1].truth is None
+
+
+def test_a_repeated_hil_sensor_stamp_is_not_a_second_tick():
+    """X13: a HIL_SENSOR with the stamp of the tick before (a duplicate) is counted out of order, not a new tick."""
+    from test_hil import IMU
+
+    from autopilot.hil_link import HilLink
+
+    link = HilLink(truth="none")
+    w = M.Writer(1, 200)
+    for t in (2000, 2000, 4000):
+        M.add_hil_sensor(w, IMU._replace(t_us=t))
+    ticks = [t for t in (link._handle(f) for f in M.Parser().feed(w.take())) if t is not None]
+    assert [t.t_us for t in ticks] == [2000, 4000] and link.counts["out_of_order"] == 1
