@@ -191,3 +191,47 @@ def test_zero_horizontal_velocity_observes_north_and_east():
     H = np.zeros((2, 15))
     H[0, 3] = H[1, 4] = 1.0
     assert np.array_equal(m.H, H) and np.allclose(m.innovation, (-0.3, 0.2))
+
+
+# ---------------------------------------------------------------- the filter (autopilot/estimation/filter.py)
+def _levelled_filter(roll: float = 0.0, pitch: float = 0.0):
+    """A filter levelled on the accelerometer alone (no inclinometer) for a vehicle resting at roll / pitch."""
+    import math
+
+    from autopilot.estimation import EkfParams, NavFilter
+    from autopilot.inputs import ImuSample
+
+    g = 3.72076
+    est = NavFilter(EkfParams(), g)
+    est.reset(0)
+    f = (g * math.sin(pitch), -g * math.sin(roll) * math.cos(pitch), -g * math.cos(roll) * math.cos(pitch))
+    n = int(EkfParams().align_time / EkfParams().imu_dt) + 10
+    for k in range(1, n):
+        est.handle(ImuSample(k * 2000, (0.0, 0.0, 0.0), f))
+    return est, n
+
+
+def test_accelerometer_alignment_recovers_roll_and_pitch():
+    """E17: levelled on the accelerometer, the filter's roll and pitch are the resting vehicle's (ZYX Euler from
+    the specific force f = R^T (0, 0, -g)), with their signs."""
+    import math
+
+    for roll, pitch in ((0.05, 0.0), (-0.03, 0.02), (0.0, -0.04)):
+        est, _n = _levelled_filter(roll, pitch)
+        w, x, y, z = est.output().quaternion
+        r = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        p = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        assert est.aligned and r == pytest.approx(roll, abs=1e-6) and p == pytest.approx(pitch, abs=1e-6)
+
+
+def test_rangefinder_readings_outside_their_limits_are_not_fused():
+    """E10: a reading beyond the sample's max_m (or below min_m) is counted invalid and never fused."""
+    from autopilot.inputs import RangeSample
+
+    est, n = _levelled_filter()
+    t = n * 2000
+    est.handle(RangeSample(t, 45.0, 0.1, 40.0))
+    est.handle(RangeSample(t, 0.05, 0.1, 40.0))
+    assert est.status.range.invalid == 2
+    est.handle(RangeSample(t, 0.3, 0.1, 40.0))
+    assert est.status.range.invalid == 2
