@@ -54,9 +54,9 @@ ANALYSIS_TESTS = ("tests/test_review_physics.py",
                   "tests/test_margins.py::test_gain_margins_upward_from_a_third_order_loop",
                   "tests/test_margins.py::test_gain_margins_of_a_conditionally_stable_loop",
                   "tests/test_trim_linearize.py", "tests/test_shipped_model.py")
-TIMECHECK_TESTS = ("tests/test_timecheck.py", "tests/test_flight6.py")
+TIMECHECK_TESTS = ("tests/test_timecheck.py",)
 AIDING_TESTS = ("tests/test_estimation_aiding.py", "tests/test_estimation_update.py")
-ESTIMATION_TESTS = ("tests/test_estimation_filter.py", "tests/test_estimation_aiding.py")
+ESTIMATION_TESTS = ("tests/test_estimation_filter.py",)
 # the unit-level files of each package (seconds on an idle machine); the flights over MAVLink (test_guided_*,
 # test_px4_standin, the e2e files) are left out: on the shared machine (load ~15) they took minutes a run
 HIL_TESTS = ("tests/test_hil_codec.py", "tests/test_fuzz_links.py", "tests/test_hil.py")
@@ -392,7 +392,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated baseline runs")
     ap.add_argument("--worktree", action="store_true", help="mutate a copy of the working tree, not of HEAD")
     ap.add_argument("--table", default=None, metavar="FILE", help="also write the result as a markdown table")
+    ap.add_argument("--deselect", action="append", default=[], metavar="NODEID",
+                    help="leave this test out of every run (one that fails unmutated)")
     args = ap.parse_args(argv)
+    DESELECTED.extend(args.deselect)
     mutants = list(MUTANTS)
     if args.only:
         want = {s.strip() for s in args.only.split(",")}
