@@ -235,3 +235,31 @@ def test_rangefinder_readings_outside_their_limits_are_not_fused():
     assert est.status.range.invalid == 2
     est.handle(RangeSample(t, 0.3, 0.1, 40.0))
     assert est.status.range.invalid == 2
+
+
+# ---------------------------------------------------------------- mission executor (autopilot/navigation/executor.py)
+def test_do_jump_repeats_its_count_then_goes_on():
+    """N11: DO_JUMP (param1 = target item, param2 = repeat count) jumps back that many times, then the mission
+    goes on past it: waypoints 1, 2, then 1, 2 twice more, then 4."""
+    from autopilot.geodesy import JEZERO_HOME, Home
+    from autopilot.navigation import mission as M
+    from autopilot.navigation.executor import MissionExecutor
+    from autopilot.navigation.params import NavParams
+    from autopilot.vehicle_api import MissionItem
+
+    def wp(seq, n):
+        return MissionItem(seq, 1, M.NAV_WAYPOINT, 0, 1, 0.0, 0.5, 0.0, 0.0, int(n * 1e4), 0, -5.0, 0)
+
+    items = [wp(0, 0.0), wp(1, 5.0), wp(2, 10.0), MissionItem(3, 2, M.DO_JUMP, 0, 1, 1.0, 2.0, 0.0, 0.0, 0, 0, 0.0, 0),
+             wp(4, 15.0)]
+    ex = MissionExecutor(Home(*JEZERO_HOME), NavParams(), lambda e: None)
+    assert ex.store(items, 0).code == M.ACCEPTED
+    ex.start()
+    flown = []
+    for _ in range(12):
+        it = ex.next_nav_item(lambda v: None, lambda s: None)
+        if it is None:
+            break
+        flown.append(it.seq)
+        ex.item_done()
+    assert flown[-7:] == [1, 2, 1, 2, 1, 2, 4]
