@@ -348,7 +348,8 @@ def _ctrl_c(cmd, after_s: float, timeout: float = 60.0):
 def test_ctrl_c_in_a_command_without_a_handler_of_its_own_is_one_line():
     """Ctrl-C during a scenario flight (a command with no KeyboardInterrupt handling of its own): one line naming
     the program, exit by SIGINT, no traceback (before: Python's traceback of wherever the flight was)."""
-    rc, err = _ctrl_c(["-m", "sitl.scenarios", "run", "complex-gust", "--controller", "nonlinear", "--json"], 4.0)
+    rc, err = _ctrl_c(["-m", "sitl.scenarios", "run", "complex-gust", "--controller", "nonlinear", "--feedback", "ekf",
+                       "--json"], 2.5)   # in the imports or in the flight (>= 8 s of CPU): the same one line
     assert rc in (-signal.SIGINT, 130), (rc, err)
     assert err.strip().splitlines() == ["sitl.scenarios: interrupted"], err
 
