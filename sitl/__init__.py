@@ -16,5 +16,9 @@ def _one_line_interrupt(kind, value, tb):
 
 if _sys.argv[:1] == ["-m"] or _sys.argv[0].rsplit("/", 1)[-1] in ("mars-sitl", "mars-gcs"):
     _sys.excepthook = _one_line_interrupt
+    import signal as _signal
+
+    # a child of mars-sitl starts with SIGINT/SIGTERM blocked (the launcher records it first): take them now
+    _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGINT, _signal.SIGTERM})
 
 import autopilot as _autopilot  # noqa: E402,F401  (its __init__ refreshes numba's kernel cache first)

@@ -408,10 +408,18 @@ def main(argv=None) -> int:
     old = signal.signal(signal.SIGTERM, on_term)
     code = 0
     try:
-        sitl = spawn(sitl_cmd)
-        procs.append(sitl)
-        ap_proc = spawn(ap_cmd)
-        procs.append(ap_proc)
+        # a Ctrl-C (or SIGTERM) while a child is being started must not leave it unrecorded (an orphan holding the
+        # port and the terminal): both signals wait, blocked, until both children are in procs; the children
+        # unblock them as they start (sitl/__init__.py, autopilot/__init__.py)
+        stop_sigs = {signal.SIGINT, signal.SIGTERM}
+        signal.pthread_sigmask(signal.SIG_BLOCK, stop_sigs)
+        try:
+            sitl = spawn(sitl_cmd)
+            procs.append(sitl)
+            ap_proc = spawn(ap_cmd)
+            procs.append(ap_proc)
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, stop_sigs)
         print(f"mars-sitl: instance {cfg.instance}: simulator tcp:127.0.0.1:{BASE_PORT + cfg.instance}, "
               f"sysid {1 + cfg.instance}, speedup {cfg.speedup:g}, {args.controller} controller, "
               f"{FEEDBACK_SUMMARY[args.feedback]}", file=sys.stderr, flush=True)
