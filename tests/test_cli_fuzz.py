@@ -348,8 +348,11 @@ def _ctrl_c(cmd, after_s: float, timeout: float = 60.0):
 def test_ctrl_c_in_a_command_without_a_handler_of_its_own_is_one_line():
     """Ctrl-C during a scenario flight (a command with no KeyboardInterrupt handling of its own): one line naming
     the program, exit by SIGINT, no traceback (before: Python's traceback of wherever the flight was)."""
-    rc, err = _ctrl_c(["-m", "sitl.scenarios", "run", "complex-gust", "--controller", "nonlinear", "--feedback", "ekf",
-                       "--json"], 2.5)   # in the imports or in the flight (>= 8 s of CPU): the same one line
+    cmd = ["-m", "sitl.scenarios", "run", "complex-gust", "--controller", "nonlinear", "--feedback", "ekf", "--json"]
+    for after_s in (2.5, 1.0):     # in the flight, or in the imports: the same one line
+        rc, err = _ctrl_c(cmd, after_s)
+        if rc != 0:
+            break              # interrupted (a fast machine may finish the whole flight in 2.5 s: then earlier)
     assert rc in (-signal.SIGINT, 130), (rc, err)
     assert err.strip().splitlines() == ["sitl.scenarios: interrupted"], err
 

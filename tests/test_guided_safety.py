@@ -24,7 +24,8 @@ LOWEST = -REST_Z + P0.min_clearance           # lowest target height above home 
 def _thrust(core, nav, frac):
     """Make the stand-in core's last command demand ``frac`` of hover thrust."""
     u0, k = nav._thrust_k
-    core.record.command = SimpleNamespace(u=np.array([u0 + (frac - 1.0) / k, 0.0, 0.0, 0.0]))
+    core.record.command = SimpleNamespace(u=np.array([u0 + (frac - 1.0) / k, 0.0, 0.0, 0.0]),
+                                          saturated=np.zeros(4, dtype=bool))     # as Command: none saturated
 
 
 def airborne(params=None, h=3.0):
