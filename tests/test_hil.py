@@ -579,7 +579,7 @@ def test_sitl_ctrl_c_then_sigterm_mid_flight_one_line_and_a_complete_record(tmp_
         # walk the tlog record by record (8-byte stamp, then one whole frame): a byte-scanning parser can take a
         # 0xFD inside the last stamp for the start of a frame and report bytes "pending" in a whole file
         data = (tmp_path / "flight.tlog").read_bytes()
-        i = n_sensor = 0
+        i = n_sensor = n_truth = 0
         while i < len(data):
             f = i + 8
             assert data[f] in (M.MAGIC_V2, M.MAGIC_V1), f"record at {i}: no frame after its stamp"
@@ -587,8 +587,11 @@ def test_sitl_ctrl_c_then_sigterm_mid_flight_one_line_and_a_complete_record(tmp_
             frames = M.Parser().feed(data[f:f + total])
             assert len(frames) == 1, f"record at {i}: not one whole frame"
             n_sensor += frames[0].msgid == M.HIL_SENSOR.msgid
+            n_truth += frames[0].msgid == M.ODOMETRY.msgid
             i = f + total
         assert i == len(data) and n_sensor >= 300
+        # the truth (ODOMETRY) is kept every 10th tick, 50 Hz, though this peer never asked for it
+        assert abs(n_truth - n_sensor / 10) <= 1, (n_truth, n_sensor)
     finally:
         if s is not None:
             s.close()
