@@ -263,3 +263,29 @@ def test_do_jump_repeats_its_count_then_goes_on():
         flown.append(it.seq)
         ex.item_done()
     assert flown[-7:] == [1, 2, 1, 2, 1, 2, 4]
+
+
+# ---------------------------------------------------------------- waypoint acceptance (autopilot/navigation/tasks.py)
+def test_a_waypoint_is_reached_only_within_its_radius_and_the_altitude_tolerance():
+    """N14: a waypoint counts as reached when the estimate is within its acceptance radius horizontally AND within
+    WP_ALT_TOL vertically (NED, m), once the leg's reference has ended; right above or below it is not reached."""
+    from types import SimpleNamespace
+
+    from autopilot.navigation.params import NavParams
+    from autopilot.navigation.tasks import _goto_reached
+
+    P = NavParams()
+    reached = []
+    target = (10.0, -5.0, -3.0)
+    task = SimpleNamespace(ref=SimpleNamespace(t_end=20.0), target=target, radius=0.5, seq=4)
+
+    def nav_at(p):
+        return SimpleNamespace(_est_p=p, params=P, _reached=lambda seq, dh, dv: reached.append((seq, dh, dv)))
+
+    assert not _goto_reached(nav_at(target), task, 19.9)                     # the leg is still being flown
+    assert not _goto_reached(nav_at((10.3, -5.0, -3.0 - 2.0 * P.wp_alt_tol)), task, 21.0)   # too high
+    assert not _goto_reached(nav_at((10.0, -5.0, -3.0 + 2.0 * P.wp_alt_tol)), task, 21.0)   # too low
+    assert not _goto_reached(nav_at((10.6, -5.0, -3.0)), task, 21.0)                      # outside the radius
+    assert reached == []
+    assert _goto_reached(nav_at((10.3, -5.0, -3.0 + 0.5 * P.wp_alt_tol)), task, 21.0)
+    assert reached and reached[0][0] == 4
