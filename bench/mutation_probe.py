@@ -56,13 +56,16 @@ ANALYSIS_TESTS = ("tests/test_review_physics.py",
                   "tests/test_trim_linearize.py", "tests/test_shipped_model.py")
 TIMECHECK_TESTS = ("tests/test_timecheck.py",)
 AIDING_TESTS = ("tests/test_estimation_aiding.py", "tests/test_estimation_update.py")
-ESTIMATION_TESTS = ("tests/test_estimation_filter.py",)
+KILLS = "tests/test_mutation_kills.py"     # the tests written for the probe's survivors (fast: first)
+ESTIMATION_TESTS = (KILLS, "tests/test_estimation_filter.py", "tests/test_ekf_figures.py",
+                    "tests/test_estimation_consistency.py")   # + the filter's own flights (idle machine)
 # the unit-level files of each package (seconds on an idle machine); the flights over MAVLink (test_guided_*,
 # test_px4_standin, the e2e files) are left out: on the shared machine (load ~15) they took minutes a run
-HIL_TESTS = ("tests/test_hil_codec.py", "tests/test_fuzz_links.py", "tests/test_hil.py")
-GCS_TESTS = ("tests/test_gcs_endpoint_mission.py", "tests/test_gcs_endpoint_params.py")
-NAV_TESTS = ("tests/test_navigation.py",)
-SENSOR_TESTS = ("tests/test_sensors.py", "tests/test_hil_codec.py")
+HIL_TESTS = (KILLS, "tests/test_hil_codec.py", "tests/test_fuzz_links.py", "tests/test_hil.py")
+GCS_TESTS = (KILLS, "tests/test_gcs_endpoint_mission.py", "tests/test_gcs_endpoint_params.py")
+NAV_TESTS = (KILLS, "tests/test_navigation.py", "tests/test_guided_safety.py", "tests/test_guided_examples.py",
+             "tests/test_navigation_flight.py")      # + the GUIDED stand-in flights and the navigator's own flights
+SENSOR_TESTS = (KILLS, "tests/test_sensors.py", "tests/test_hil_codec.py")
 SUBSETS = {"model": MODEL_TESTS, "control": CONTROL_TESTS, "analysis": ANALYSIS_TESTS,
            "timecheck": TIMECHECK_TESTS, "estimation": ESTIMATION_TESTS, "aiding": AIDING_TESTS, "hil": HIL_TESTS, "gcs": GCS_TESTS, "navigation": NAV_TESTS,
            "sensors": SENSOR_TESTS}

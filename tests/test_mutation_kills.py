@@ -289,3 +289,59 @@ def test_a_waypoint_is_reached_only_within_its_radius_and_the_altitude_tolerance
     assert reached == []
     assert _goto_reached(nav_at((10.3, -5.0, -3.0 + 0.5 * P.wp_alt_tol)), task, 21.0)
     assert reached and reached[0][0] == 4
+
+
+# ---------------------------------------------------------------- navigation filter (autopilot/estimation)
+def test_a_fused_sample_ends_a_run_of_rejects():
+    """E09: a source's run of consecutive rejects ends at its next fused sample, so REJ_MAX rejects in a row make
+    it unhealthy and one accepted sample makes it healthy again (no lockout by an old run)."""
+    from autopilot.estimation.health import SourceCounters
+
+    c = SourceCounters()
+    for _ in range(3):
+        c.reject(9.0)
+    assert c.consecutive == 3 and not c.healthy(1_000, 0, 1.0, 3)
+    c.accept(1_000, 0.5)
+    assert c.consecutive == 0 and c.fused == 1 and c.healthy(1_000, 0, 1.0, 3)
+
+
+def _ground_filter(until_us: int = 2_900_000, **params):
+    """A filter on the ground fed the synthetic stream's first seconds (the vehicle sits on its legs)."""
+    from test_estimation_synth import G_MARS, SensorSpec, Trajectory, make_stream
+
+    from autopilot.estimation import EkfParams, NavFilter
+
+    traj = Trajectory()
+    s = make_stream(traj, SensorSpec(), seed=1)
+    est = NavFilter(EkfParams(**params), G_MARS)
+    est.reset(0, position_ned=(0.0, 0.0, -0.2), yaw=traj.yaw0)
+    est.set_on_ground(True)
+    n_flow = 0
+    for smp in s.samples:
+        if smp.t_us > until_us:
+            break
+        n_flow += type(smp).__name__ == "FlowSample"
+        est.handle(smp)
+    return est, n_flow
+
+
+def test_the_camera_is_not_fused_on_the_ground():
+    """E13: on the ground zero-velocity aiding replaces the camera: its samples are counted invalid, none fused --
+    whatever EKF_FLOW_MIN_HGT says (set to 0 here, the camera on its legs at 0.2 m would be high enough)."""
+    est, n_flow = _ground_filter(flow_min_hgt=0.0)
+    st = est.status
+    assert n_flow > 20
+    assert st.flow.fused == 0 and st.flow.invalid > 0.8 * n_flow, (st.flow, n_flow)
+
+
+def test_a_height_sigma_above_hgt_sd_max_is_unhealthy():
+    """E20: the filter is unhealthy ("height_sd") when its height 1-sigma exceeds HGT_SD_MAX, and not below it."""
+    est, _ = _ground_filter(1_500_000)
+    p = est.p
+    assert "height_sd" not in est.status.reasons
+    P = est._ekf.P                       # the filter's covariance (filterpy's holder), white-box on purpose
+    P[2, 2] = (0.8 * p.hgt_sd_max) ** 2
+    assert "height_sd" not in est.status.reasons
+    P[2, 2] = (2.0 * p.hgt_sd_max) ** 2
+    st = est.status
+    assert "height_sd" in st.reasons and not st.healthy
