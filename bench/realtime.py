@@ -49,7 +49,6 @@ import argparse
 import json
 import os
 import resource
-import signal
 import socket
 import statistics
 import subprocess
@@ -62,6 +61,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
+
+from mission import _stop  # noqa: E402  (bench/mission.py: SIGINT, then SIGTERM, then SIGKILL, each bounded)
 
 SCENARIO, CONTROLLER, FEEDBACK = "complex-gust", "nonlinear", "ekf"
 MISSION = REPO / "missions" / "default.plan"
@@ -212,17 +213,6 @@ def _free_instance(first: int) -> int:
         if ok:
             return inst
     raise RuntimeError("no free SITL instance between --instance and 199")
-
-
-def _stop(p: subprocess.Popen) -> None:
-    for sig, wait in ((signal.SIGINT, 20.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if p.poll() is not None:
-            return
-        p.send_signal(sig)
-        try:
-            p.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
 
 
 def mission(instance: int, feedback: str = "ekf", timeout: float = 600.0) -> dict:
