@@ -1,6 +1,8 @@
 import sys as _sys
 
 
+# sitl gets the hook and the unblock below by importing this package; gcs_tools, which imports neither package,
+# keeps its own copy of the hook.
 def _one_line_interrupt(kind, value, tb):
     """Run as a program (``python -m PKG.MOD``, ``mars-sitl``, ``mars-gcs``), a Ctrl-C that no handler caught --
     while the program is still starting (importing numpy/numba, before its own signal handling), or in a

@@ -1,24 +1,4 @@
-import sys as _sys
-
-
-def _one_line_interrupt(kind, value, tb):
-    """Run as a program (``python -m PKG.MOD``, ``mars-sitl``, ``mars-gcs``), a Ctrl-C that no handler caught --
-    while the program is still starting (importing numpy/numba, before its own signal handling), or in a
-    command without its own -- prints one line instead of a traceback; the exit status stays the
-    interpreter's (killed by SIGINT: 130 in a shell)."""
-    if issubclass(kind, KeyboardInterrupt):
-        argv = getattr(_sys, "orig_argv", _sys.argv)
-        prog = argv[argv.index("-m") + 1] if "-m" in argv[:-1] else _sys.argv[0].rsplit("/", 1)[-1]
-        print(f"{prog}: interrupted", file=_sys.stderr, flush=True)
-        return
-    _sys.__excepthook__(kind, value, tb)
-
-
-if _sys.argv[:1] == ["-m"] or _sys.argv[0].rsplit("/", 1)[-1] in ("mars-sitl", "mars-gcs"):
-    _sys.excepthook = _one_line_interrupt
-    import signal as _signal
-
-    # a child of mars-sitl starts with SIGINT/SIGTERM blocked (the launcher records it first): take them now
-    _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGINT, _signal.SIGTERM})
-
-import autopilot as _autopilot  # noqa: E402,F401  (its __init__ refreshes numba's kernel cache first)
+# Importing autopilot first installs what both packages' programs share (autopilot/__init__.py): the one-line
+# Ctrl-C hook for python -m / mars-sitl / mars-gcs, the unblocking of SIGINT/SIGTERM in a child of mars-sitl,
+# and the refresh of numba's kernel cache before any kernel loads.
+import autopilot as _autopilot  # noqa: F401
