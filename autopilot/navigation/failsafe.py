@@ -56,6 +56,8 @@ class FailsafeMonitor:
         self._gcs_pending = False
         self._ekf_bad_since: float | None = None
         self._fence_breached = False
+        self.faults_said: set[str] = set()          # sensor faults announced and not yet cleared
+        self.saturated_since: float | None = None   # start of the current run of a saturated allocation channel
 
     @property
     def fence_breached(self) -> bool:

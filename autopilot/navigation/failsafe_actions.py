@@ -22,7 +22,7 @@ def announce_sensor_faults(nav) -> None:
     when it clears; the critical ones are also estimator reasons, which the estimator failsafe acts on (a gyro
     fault at once: ``IMMEDIATE_FAULTS``)."""
     now = set(getattr(nav, "sensor_faults", ()))
-    seen = nav.__dict__.setdefault("_faults_said", set())
+    seen = nav.fs.faults_said
     for f in sorted(now - seen):
         nav._say(f"Sensor fault: {f}", SEV_WARNING)
         if f in IMMEDIATE_FAULTS and "ekf" not in nav.fs.fired:
@@ -31,7 +31,7 @@ def announce_sensor_faults(nav) -> None:
             act(nav, "ekf", f"estimator unhealthy ({f})", FsAction(int(nav.params.fs_ekf_action)))
     for f in sorted(seen - now):
         nav._say(f"Sensor fault cleared: {f}", SEV_NOTICE)
-    nav._faults_said = now
+    nav.fs.faults_said = now
 
 
 AUTHORITY_SAT_S = 0.5    # s of an allocation channel held at its limit in flight: control authority lost (land);
@@ -43,17 +43,17 @@ def check_authority(nav) -> None:
     """Control authority lost (a servo stuck beyond what the others can trim, a rotor too weak): an
     allocation channel saturated for AUTHORITY_SAT_S in flight -> announce and land (once per flight)."""
     cmd = getattr(getattr(getattr(nav, "core", None), "record", None), "command", None)
-    d = nav.__dict__
+    fs = nav.fs
     if not nav.flying:
-        nav.fs.fired.discard("authority")
-        d["_sat_since"] = None
+        fs.fired.discard("authority")
+        fs.saturated_since = None
         return
     if cmd is None or not bool(cmd.saturated.any()):
-        d["_sat_since"] = None
+        fs.saturated_since = None
         return
-    since = d.get("_sat_since")
+    since = fs.saturated_since
     if since is None:
-        d["_sat_since"] = nav.t
+        fs.saturated_since = nav.t
     elif nav.t - since >= AUTHORITY_SAT_S and "authority" not in nav.fs.fired:
         names = [n for n, s in zip(("thrust", "roll", "pitch", "yaw"), cmd.saturated, strict=False) if s]
         cause = f"control authority lost ({', '.join(names)} saturated {AUTHORITY_SAT_S:g} s)"
